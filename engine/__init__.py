@@ -1,0 +1,1 @@
+"""The floclab engine: scene, DEM integrator, flocs, analysis and laws."""

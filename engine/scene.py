@@ -1,0 +1,271 @@
+"""Scene: every parameter of one cellular-flow run, validated, with derived constants.
+
+Everything is dimensionless (SPEC.md): lengths by the vortex size L, velocities
+by U0, time by L/U0, masses by rho_f L^3, forces by rho_f U0^2 L^2.
+
+A :class:`Scene` is the single input of :func:`floclab.engine.simulate`. It is a
+frozen pydantic model, so the same JSON gives the same scene and the same run.
+Impossible input is refused here, before any work, with the field and the
+reason in the message (pydantic's ValidationError lists ``loc`` and ``msg``).
+
+Decisions the SPEC leaves open are made and documented here:
+
+* ``T_c`` (contact duration) defaults to 4e-3 and ``dt = T_c / substeps`` with
+  ``substeps = 20``; see docs in README "Numerics" for the convergence study.
+* The approach speed ``u_in`` that sets the Hertz stiffness has a floor
+  (``u_in_floor``, default: the speed a pair gains when cohesion pulls it
+  across its whole range, sqrt(4 Co lambda / (3 m_e)), and never below 1e-3):
+  slow, cohesion-driven contacts would otherwise get an unbounded stiffness.
+* A run fails loudly when an overlap exceeds ``max_overlap`` (default 0.05 D).
+* The flow has period 2 in x and y, so the box sides must be multiples of 2.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+# Collision-model constants of Ray, Kempe & Froehlich (2015), as used by
+# Biegert, Vowinckel & Meiburg (2017).
+TAU0 = 3.218
+A_COEF = 1.111
+A_RAY = 0.716
+B_RAY = 0.830
+C_RAY = 0.744
+
+# Ranges as fractions of D (SPEC section 1).
+ZETA_MIN_OVER_D = 0.0015
+LUB_RANGE_OVER_D = 0.1  # h
+COH_RANGE_OVER_D = 0.05  # lambda = h / 2
+
+FRICTION = 0.15
+RESTITUTION = 0.97
+
+#: lubrication coefficient k2 = K2_SLOPE * ln(4 zeta / D) - 0.2526
+K2_SLOPES = {"paper": 0.13, "goldman": -2.0 / 15.0}
+
+
+class Scene(BaseModel):
+    """One run of the cellular-flow model.
+
+    Give either ``N`` or ``phi`` (pseudo volume fraction
+    phi = pi N D^2 / (6 Lx Ly)); the other is derived. ``kind='binary'`` is the
+    two-particle validation scene of SPEC section 7 (N is then 2 and the
+    particles start at the stagnation point (1, 1) with gap lambda / 2).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    kind: Literal["ensemble", "binary"] = "ensemble"
+    D: float = Field(0.1, gt=0, description="primary particle diameter (in L)")
+    N: int | None = Field(None, ge=1, description="number of particles (or give phi)")
+    phi: float | None = Field(None, gt=0, lt=1, description="pseudo volume fraction")
+    rho_s: float = Field(1.0, gt=0, description="particle/fluid density ratio")
+    W: float = Field(0.0, ge=0, description="settling velocity v_s/U0")
+    St: float = Field(0.1, gt=0, description="Stokes number")
+    Co: float = Field(5e-4, ge=0, description="cohesive number (max cohesive force)")
+    Lx: float = Field(2.0, gt=0, description="box length in x (multiple of 2)")
+    Ly: float = Field(2.0, gt=0, description="box length in y (multiple of 2)")
+    t_end: float = Field(200.0, gt=0, description="simulated time")
+    seed: int = Field(0, ge=0, description="seed of the random initial placement")
+
+    # model switches
+    contact: bool = True
+    friction: bool = True
+    lubrication: bool = True
+    cohesion: bool = True
+    lub_k2: Literal["paper", "goldman"] = Field(
+        "paper", description="k2 slope: paper +0.13 or Goldman, Cox & Brenner -2/15"
+    )
+
+    # numerics
+    T_c: float = Field(4e-3, gt=0, description="contact duration")
+    substeps: int = Field(20, ge=4, le=10_000, description="time steps per T_c")
+    dt: float | None = Field(None, gt=0, description="time step (default T_c/substeps)")
+    output_interval: float | None = Field(
+        None, gt=0, description="sampling interval (default 0.5; 0.01 for binary)"
+    )
+    skin: float = Field(0.3, gt=0, le=5, description="Verlet skin in units of D")
+    max_overlap: float = Field(0.05, gt=0, lt=0.5, description="failure bound, in D")
+    u_in_floor: float | None = Field(None, gt=0, description="floor of u_in")
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _finite(cls, value, info):
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{info.field_name} must be a finite number, got {value}")
+        return value
+
+    @model_validator(mode="after")
+    def _check(self) -> "Scene":
+        for side, name in ((self.Lx, "Lx"), (self.Ly, "Ly")):
+            periods = side / 2.0
+            if abs(periods - round(periods)) > 1e-9 or round(periods) < 1:
+                raise ValueError(
+                    f"{name}={side}: the cellular flow has period 2, so the box "
+                    "side must be a positive multiple of 2"
+                )
+        if self.D >= min(self.Lx, self.Ly) / 3:
+            raise ValueError(
+                f"D={self.D} must be below a third of the shorter box side "
+                f"({min(self.Lx, self.Ly)}) for minimum-image pairs to be unique"
+            )
+        if self.kind == "binary":
+            if self.N not in (None, 2) or self.phi is not None:
+                raise ValueError("the binary scene has exactly N=2 particles; omit N and phi")
+        elif (self.N is None) == (self.phi is None):
+            raise ValueError("give exactly one of N or phi")
+        n = self.n_particles
+        if n < 1:
+            raise ValueError(f"phi={self.phi} gives fewer than one particle")
+        # Exclusion disks of diameter D + lambda/2 must fit: random sequential
+        # addition of disks jams near area fraction 0.547; refuse well before.
+        excl = math.pi * n * (self.D * (1 + COH_RANGE_OVER_D / 2)) ** 2 / 4
+        if excl / (self.Lx * self.Ly) > 0.45:
+            raise ValueError(
+                f"N={n} particles of D={self.D} cannot be placed without overlap in "
+                f"a {self.Lx}x{self.Ly} box (area fraction {excl / (self.Lx * self.Ly):.2f}"
+                " > 0.45)"
+            )
+        if self.time_step > self.T_c / 4:
+            raise ValueError(f"dt={self.time_step} must resolve T_c={self.T_c} in >= 4 steps")
+        if self.sample_interval < self.time_step:
+            raise ValueError("output_interval must be at least one time step")
+        limit = self.explicit_stability_limit
+        if self.time_step > limit:
+            raise ValueError(
+                f"dt={self.time_step:.3g} exceeds the stability limit {limit:.3g} of the "
+                "explicit tangential lubrication at St="
+                f"{self.St}; lower dt (or T_c)"
+            )
+        if self.n_steps > 2_000_000_000:
+            raise ValueError("t_end/dt exceeds 2e9 steps")
+        return self
+
+    # ----------------------------------------------------------------- derived
+    @property
+    def n_particles(self) -> int:
+        if self.kind == "binary":
+            return 2
+        if self.N is not None:
+            return self.N
+        return int(round(6 * self.phi * self.Lx * self.Ly / (math.pi * self.D**2)))
+
+    @property
+    def volume_fraction(self) -> float:
+        """phi = pi N D^2 / (6 Lx Ly), for the actual (integer) N."""
+        return math.pi * self.n_particles * self.D**2 / (6 * self.Lx * self.Ly)
+
+    @property
+    def radius(self) -> float:
+        return self.D / 2
+
+    @property
+    def mass(self) -> float:
+        return math.pi * self.D**3 * self.rho_s / 6
+
+    @property
+    def inertia(self) -> float:
+        return self.mass * self.D**2 / 10
+
+    @property
+    def zeta_min(self) -> float:
+        return ZETA_MIN_OVER_D * self.D
+
+    @property
+    def lub_range(self) -> float:
+        return LUB_RANGE_OVER_D * self.D
+
+    @property
+    def coh_range(self) -> float:
+        return COH_RANGE_OVER_D * self.D
+
+    @property
+    def time_step(self) -> float:
+        return self.dt if self.dt is not None else self.T_c / self.substeps
+
+    @property
+    def sample_interval(self) -> float:
+        if self.output_interval is not None:
+            return self.output_interval
+        return 0.01 if self.kind == "binary" else 0.5
+
+    @property
+    def steps_per_sample(self) -> int:
+        return max(1, int(round(self.sample_interval / self.time_step)))
+
+    @property
+    def n_samples(self) -> int:
+        """Output frames after t = 0 (the initial frame is extra)."""
+        return max(1, int(math.floor(self.t_end / (self.steps_per_sample * self.time_step) + 1e-9)))
+
+    @property
+    def n_steps(self) -> int:
+        return self.n_samples * self.steps_per_sample
+
+    @property
+    def uses_cohesion(self) -> bool:
+        return self.cohesion and self.Co > 0
+
+    @property
+    def effective_mass(self) -> float:
+        return self.mass / 2
+
+    @property
+    def explicit_stability_limit(self) -> float:
+        """Largest stable dt of the explicit tangential lubrication.
+
+        The tangential relative velocity relaxes at rate |k1|/St and the
+        rotation at 2.5 |k2|/St (both largest at zeta_min); explicit kicks are
+        stable below dt = 2/rate, we keep a factor 4 margin (dt < 0.5/rate).
+        """
+        if not self.lubrication:
+            return math.inf
+        log_min = math.log(4 * ZETA_MIN_OVER_D)
+        k1 = abs(0.53 * log_min - 0.9588)
+        k2 = abs(K2_SLOPES[self.lub_k2] * log_min - 0.2526)
+        rate = max(k1, 2.5 * k2, 0.5 * (k1 + 2.5 * k2)) / self.St
+        return 0.5 / rate
+
+    def contact_coefficients(self) -> dict[str, float]:
+        """Hertz/tangential constants (Ray et al. 2015, Biegert et al. 2017).
+
+        k_n = kn_coef / sqrt(u_in); d_n, k_t, d_t are constants.
+        """
+        m_e = self.effective_mass
+        eta = math.log(RESTITUTION) ** 2
+        a2t2 = A_COEF**2 * TAU0**2
+        lam = (-C_RAY * eta / 2 + math.sqrt(C_RAY**2 * eta**2 / 4 + a2t2 * eta)) / a2t2
+        tstar = self.T_c / TAU0 * math.sqrt(1 - A_RAY * lam - B_RAY * lam**2)
+        d_n = 2 * lam * m_e / tstar
+        kn_coef = m_e / math.sqrt(tstar**5)
+        k_t = 2.0 / 7.0 * m_e * (math.pi / self.T_c) ** 2
+        xi = -math.log(RESTITUTION) / math.sqrt(math.pi**2 + math.log(RESTITUTION) ** 2)
+        d_t = 2 * xi * math.sqrt(2.0 / 7.0 * m_e * k_t)
+        return {"kn_coef": kn_coef, "d_n": d_n, "k_t": k_t, "d_t": d_t, "tstar": tstar}
+
+    @property
+    def approach_speed_floor(self) -> float:
+        if self.u_in_floor is not None:
+            return self.u_in_floor
+        coh = math.sqrt(4 * self.Co * self.coh_range / (3 * self.effective_mass))
+        return max(coh, 1e-3)
+
+    def derived(self) -> dict[str, float]:
+        """Derived quantities, for reports and the trajectory file."""
+        return {
+            "N": self.n_particles,
+            "phi": self.volume_fraction,
+            "mass": self.mass,
+            "inertia": self.inertia,
+            "zeta_min": self.zeta_min,
+            "lub_range": self.lub_range,
+            "coh_range": self.coh_range,
+            "dt": self.time_step,
+            "n_steps": self.n_steps,
+            "sample_interval": self.steps_per_sample * self.time_step,
+            "u_in_floor": self.approach_speed_floor,
+            **self.contact_coefficients(),
+        }

@@ -1,0 +1,1 @@
+"""The floclab web service."""
