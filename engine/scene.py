@@ -129,6 +129,11 @@ class Scene(BaseModel):
                 f"a {self.Lx}x{self.Ly} box (area fraction {excl / (self.Lx * self.Ly):.2f}"
                 " > 0.45)"
             )
+        if self.list_cutoff >= min(self.Lx, self.Ly) / 2:
+            raise ValueError(
+                f"skin={self.skin}: the neighbour-list cutoff D(1.1 + skin) = "
+                f"{self.list_cutoff:.3g} must stay below half the box side"
+            )
         if self.time_step > self.T_c / 4:
             raise ValueError(f"dt={self.time_step} must resolve T_c={self.T_c} in >= 4 steps")
         if self.sample_interval < self.time_step:
@@ -204,6 +209,24 @@ class Scene(BaseModel):
     @property
     def n_steps(self) -> int:
         return self.n_samples * self.steps_per_sample
+
+    @property
+    def list_cutoff(self) -> float:
+        """Verlet-list cutoff (centre distance): D + h + skin D."""
+        return self.D * (1.0 + LUB_RANGE_OVER_D + self.skin)
+
+    @property
+    def pair_capacity(self) -> int:
+        """An upper bound on the half-list length.
+
+        Centres are never closer than D (1 - max_overlap) (a closer pair ends
+        the run), so at most (2 r / a + 1)^2 centres lie within r = list
+        cutoff of any centre (area argument with disks of radius a/2); each
+        pair is stored once.
+        """
+        a = self.D * (1.0 - self.max_overlap)
+        per = (2.0 * self.list_cutoff / a + 1.0) ** 2
+        return int(math.ceil(self.n_particles * per / 2)) + 16
 
     @property
     def uses_cohesion(self) -> bool:

@@ -1,0 +1,188 @@
+"""Periodic Verlet lists built from a cell list, and the persistent contact state.
+
+The list is a half list in CSR form: for particle i, the partners j > i are
+nbr[start[i]:start[i+1]], with the periodic image shift[k] so that the pair
+vector is x[j] - x[i] + shift[k]. Positions are wrapped into the box only at a
+rebuild and then drift unwrapped; the stored shift stays the minimum image as
+long as no particle has moved more than skin/2 (the rebuild criterion) and
+the list cutoff is below half the box (checked by the Scene).
+
+Building is O(N) with a cell list of cells no smaller than the list cutoff,
+when the box holds at least 3 cells per side and N is large enough for cells
+to pay; otherwise all pairs are tested (O(N^2), cheaper for a few particles
+and the only choice when cells would alias their periodic images).
+
+Per-pair contact state (the tangential spring and the approach speed u_in of
+the current contact; u_in = 0 means "not in contact") lives in arrays aligned
+with nbr and is carried over to the new list at each rebuild.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: below this many particles the all-pairs build is used
+MIN_PARTICLES_FOR_CELLS = 64
+
+
+@njit(cache=True)
+def wrap_positions(x, Lx, Ly):
+    """Wrap (N, 2) positions into [0, Lx) x [0, Ly) in place."""
+    for i in range(x.shape[0]):
+        x[i, 0] -= Lx * math.floor(x[i, 0] / Lx)
+        x[i, 1] -= Ly * math.floor(x[i, 1] / Ly)
+        # floor can leave exactly L for tiny negative inputs
+        if x[i, 0] >= Lx:
+            x[i, 0] -= Lx
+        if x[i, 1] >= Ly:
+            x[i, 1] -= Ly
+
+
+@njit(inline="always", cache=True)
+def _try_add(i, j, x, Lx, Ly, rc2, count, nbr, shift, capacity):
+    dx = x[j, 0] - x[i, 0]
+    dy = x[j, 1] - x[i, 1]
+    sx = -Lx * math.floor(dx / Lx + 0.5)
+    sy = -Ly * math.floor(dy / Ly + 0.5)
+    dx += sx
+    dy += sy
+    if dx * dx + dy * dy < rc2:
+        if count < capacity:
+            nbr[count] = j
+            shift[count, 0] = sx
+            shift[count, 1] = sy
+        count += 1
+    return count
+
+
+@njit(cache=True)
+def build_verlet(x, Lx, Ly, rc, start, nbr, shift):
+    """Fill the half list for wrapped positions x (N, 2) and cutoff rc.
+
+    start has N + 1 entries; nbr (M,) and shift (M, 2) are preallocated with
+    capacity M. Returns the number of pairs needed: if it exceeds M nothing
+    useful was written past M and the caller must grow the arrays and retry.
+    """
+    n = x.shape[0]
+    capacity = nbr.shape[0]
+    rc2 = rc * rc
+    ncx = int(Lx / rc)
+    ncy = int(Ly / rc)
+    count = 0
+    if ncx < 3 or ncy < 3 or n < MIN_PARTICLES_FOR_CELLS:
+        for i in range(n):
+            start[i] = count
+            for j in range(i + 1, n):
+                count = _try_add(i, j, x, Lx, Ly, rc2, count, nbr, shift, capacity)
+        start[n] = count
+        return count
+    # cell list: head[c] is the first particle of cell c, nxt[i] the next one
+    head = np.full(ncx * ncy, -1, np.int64)
+    nxt = np.empty(n, np.int64)
+    cell_of = np.empty(n, np.int64)
+    for i in range(n):
+        cx = min(int(x[i, 0] / Lx * ncx), ncx - 1)
+        cy = min(int(x[i, 1] / Ly * ncy), ncy - 1)
+        c = cx + ncx * cy
+        cell_of[i] = c
+        nxt[i] = head[c]
+        head[c] = i
+    for i in range(n):
+        start[i] = count
+        c = cell_of[i]
+        cx = c % ncx
+        cy = c // ncx
+        for oy in range(-1, 2):
+            for ox in range(-1, 2):
+                cc = (cx + ox) % ncx + ncx * ((cy + oy) % ncy)
+                j = head[cc]
+                while j >= 0:
+                    if j > i:
+                        count = _try_add(i, j, x, Lx, Ly, rc2, count, nbr, shift, capacity)
+                    j = nxt[j]
+    start[len(start) - 1] = count
+    return count
+
+
+@njit(cache=True)
+def carry_contacts(old_start, old_nbr, old_spring, old_uin, start, nbr, spring, uin):
+    """Copy contact state of pairs present in both lists (old -> new).
+
+    Pairs absent from the old list start with no contact (u_in = 0).
+    Segments are short (a handful of partners), so a linear search is cheap.
+    """
+    n = len(start) - 1
+    for i in range(n):
+        a0 = old_start[i]
+        a1 = old_start[i + 1]
+        for k in range(start[i], start[i + 1]):
+            spring[k] = 0.0
+            uin[k] = 0.0
+            j = nbr[k]
+            for q in range(a0, a1):
+                if old_nbr[q] == j:
+                    spring[k] = old_spring[q]
+                    uin[k] = old_uin[q]
+                    break
+
+
+@njit(cache=True)
+def rebuild_list(x, Lx, Ly, rc, start, nbr, shift, spring, uin, n_pairs):
+    """Wrap x, rebuild the half list in place and carry the contact state.
+
+    Returns the new number of pairs, or -need when the arrays (capacity M =
+    nbr.shape[0]) are too small: then the old list and contact state are
+    restored untouched (x stays wrapped, which changes no pair vector since
+    the shifts are recomputed at the next build) and the caller must grow the
+    arrays (VerletList.grow) and call again.
+    """
+    old_start = start.copy()
+    old_nbr = nbr[:n_pairs].copy()
+    old_shift = shift[:n_pairs].copy()
+    old_spring = spring[:n_pairs].copy()
+    old_uin = uin[:n_pairs].copy()
+    wrap_positions(x, Lx, Ly)
+    need = build_verlet(x, Lx, Ly, rc, start, nbr, shift)
+    if need > nbr.shape[0]:
+        start[:] = old_start
+        nbr[:n_pairs] = old_nbr
+        shift[:n_pairs] = old_shift
+        return -need
+    carry_contacts(old_start, old_nbr, old_spring, old_uin, start, nbr, spring, uin)
+    return need
+
+
+class VerletList:
+    """Owner of the list arrays (Python side); the kernel rebuilds in place."""
+
+    def __init__(self, n_particles: int, expected_per_particle: int = 8):
+        self.start = np.zeros(n_particles + 1, np.int64)
+        cap = max(16, n_particles * expected_per_particle)
+        self.nbr = np.zeros(cap, np.int64)
+        self.shift = np.zeros((cap, 2))
+        self.spring = np.zeros(cap)
+        self.uin = np.zeros(cap)
+        self.n_pairs = 0
+
+    def grow(self, need: int) -> None:
+        """Enlarge capacity to hold at least need pairs, keeping current pairs."""
+        cap = int(need * 1.5) + 16
+        for name, shape in (("nbr", (cap,)), ("shift", (cap, 2)),
+                            ("spring", (cap,)), ("uin", (cap,))):
+            old = getattr(self, name)
+            new = np.zeros(shape, old.dtype)
+            new[: self.n_pairs] = old[: self.n_pairs]
+            setattr(self, name, new)
+
+    def rebuild(self, x: np.ndarray, Lx: float, Ly: float, rc: float) -> None:
+        """Wrap x in place and rebuild, growing the arrays as needed."""
+        while True:
+            got = rebuild_list(x, Lx, Ly, rc, self.start, self.nbr, self.shift,
+                               self.spring, self.uin, self.n_pairs)
+            if got >= 0:
+                self.n_pairs = got
+                return
+            self.grow(-got)
