@@ -1,0 +1,65 @@
+"""Request body size limit (``FLOCLAB_MAX_UPLOAD_BYTES``) answered with a 413 problem.
+
+A request that declares a ``Content-Length`` above the limit is refused
+before the app sees it; a chunked body is counted as it arrives and the
+read that crosses the limit raises :class:`BodyTooLarge`, which the app
+answers with the same problem. Either way no route runs on a truncated body.
+"""
+
+from __future__ import annotations
+
+from fastapi import HTTPException
+from starlette.datastructures import Headers
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from .. import problems
+
+
+class BodyTooLarge(HTTPException):
+    """Raised from ``receive`` when a streamed body crosses the limit.
+
+    A FastAPI HTTPException so that FastAPI re-raises it untouched while it
+    reads the body (any other exception becomes a 400 there).
+    """
+
+    def __init__(self, limit: int):
+        super().__init__(413, f"the request body is larger than the limit of {limit} bytes")
+        self.limit = limit
+
+
+def too_large(limit: int) -> problems.Problem:
+    return problems.limit_exceeded(
+        413,
+        f"the request body is larger than the limit of {limit} bytes (FLOCLAB_MAX_UPLOAD_BYTES)",
+        {"name": "max_upload_bytes", "maximum": limit},
+    )
+
+
+class BodySizeLimit:
+    """Pure ASGI middleware: refuse bodies over ``max_bytes``."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int):
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = Headers(scope=scope).get("content-length")
+        if declared and declared.isdigit() and int(declared) > self.max_bytes:
+            await problems.response(too_large(self.max_bytes), scope["path"])(scope, receive, send)
+            return
+
+        received = 0
+
+        async def counting_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.max_bytes:
+                    raise BodyTooLarge(self.max_bytes)
+            return message
+
+        await self.app(scope, counting_receive, send)

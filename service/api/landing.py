@@ -1,0 +1,71 @@
+"""Landing page, conformance declaration and health."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from fastapi.responses import JSONResponse
+from sqlalchemy import text
+
+from ... import __version__
+from .deps import ExecutorDep, SettingsDep, StoreDep
+from .models import (
+    CONFORMANCE,
+    JSON,
+    REL_CONFORMANCE,
+    REL_JOB_LIST,
+    REL_PROCESSES,
+    Conformance,
+    Health,
+    LandingPage,
+    Link,
+    WorkersHealth,
+)
+
+router = APIRouter(tags=["service"])
+
+
+@router.get("/", response_model=LandingPage, summary="Landing page")
+def landing() -> LandingPage:
+    return LandingPage(
+        title="floclab",
+        description=(
+            "Cohesive-sediment flocculation in cellular flow: simulations, sweeps, "
+            "fitted flocculation laws and floc-size predictions (OGC API - Processes)."
+        ),
+        links=[
+            Link(href="/", rel="self", type=JSON, title="this document"),
+            Link(href="/openapi.json", rel="service-desc", type="application/vnd.oai.openapi+json;version=3.0",
+                 title="the API definition"),
+            Link(href="/docs", rel="service-doc", type="text/html", title="the API documentation"),
+            Link(href="/conformance", rel=REL_CONFORMANCE, type=JSON, title="conformance classes"),
+            Link(href="/processes", rel=REL_PROCESSES, type=JSON, title="processes"),
+            Link(href="/jobs", rel=REL_JOB_LIST, type=JSON, title="jobs"),
+            Link(href="/laws", rel="laws", type=JSON, title="flocculation laws"),
+            Link(href="/health", rel="health", type=JSON, title="health"),
+        ],
+    )
+
+
+@router.get("/conformance", response_model=Conformance, summary="Conformance classes")
+def conformance() -> Conformance:
+    return Conformance(conformsTo=CONFORMANCE)
+
+
+@router.get("/health", response_model=Health, summary="Service health",
+            responses={503: {"model": Health, "description": "database or workers down"}})
+def health(settings: SettingsDep, store: StoreDep, executor: ExecutorDep):
+    try:
+        with store.engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+        db_ok = True
+    except Exception:  # noqa: BLE001 - any failure means the database is not usable
+        db_ok = False
+    pids = [w["pid"] for w in executor.info().get("workers", []) if w.get("alive")]
+    healthy = db_ok and (settings.workers == 0 or len(pids) > 0)
+    body = Health(
+        status="ok" if healthy else "degraded",
+        db="ok" if db_ok else "error",
+        workers=WorkersHealth(configured=settings.workers, alive=len(pids), pids=pids),
+        version=__version__,
+    )
+    return JSONResponse(body.model_dump(mode="json"), status_code=200 if healthy else 503)

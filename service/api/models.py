@@ -1,0 +1,150 @@
+"""Response and request models of the HTTP API (OGC API - Processes, Part 1: Core).
+
+Field names follow the standard (``jobID``, ``processID``, ``conformsTo``,
+``jobControlOptions``) even where Python would spell them otherwise, so that
+the OpenAPI document FastAPI generates is the contract clients see.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+JobStatus = Literal["accepted", "running", "successful", "failed", "dismissed"]
+
+#: Link relations of OGC API - Processes (and Common) used in this API.
+REL_CONFORMANCE = "http://www.opengis.net/def/rel/ogc/1.0/conformance"
+REL_PROCESSES = "http://www.opengis.net/def/rel/ogc/1.0/processes"
+REL_JOB_LIST = "http://www.opengis.net/def/rel/ogc/1.0/job-list"
+REL_EXECUTE = "http://www.opengis.net/def/rel/ogc/1.0/execute"
+REL_RESULTS = "http://www.opengis.net/def/rel/ogc/1.0/results"
+
+#: Conformance classes of OGC API - Processes - Part 1: Core 1.0 that this API implements.
+CONFORMANCE = [
+    "http://www.opengis.net/spec/ogcapi-processes-1/1.0/conf/core",
+    "http://www.opengis.net/spec/ogcapi-processes-1/1.0/conf/ogc-process-description",
+    "http://www.opengis.net/spec/ogcapi-processes-1/1.0/conf/json",
+    "http://www.opengis.net/spec/ogcapi-processes-1/1.0/conf/oas30",
+    "http://www.opengis.net/spec/ogcapi-processes-1/1.0/conf/job-list",
+    "http://www.opengis.net/spec/ogcapi-processes-1/1.0/conf/dismiss",
+]
+
+JSON = "application/json"
+
+
+class Link(BaseModel):
+    href: str
+    rel: str
+    type: str | None = None
+    title: str | None = None
+
+
+class LandingPage(BaseModel):
+    title: str
+    description: str
+    links: list[Link]
+
+
+class Conformance(BaseModel):
+    conformsTo: list[str]
+
+
+class ProcessSummary(BaseModel):
+    id: str
+    title: str
+    description: str
+    version: str
+    jobControlOptions: list[Literal["sync-execute", "async-execute", "dismiss"]]
+    outputTransmission: list[Literal["value", "reference"]] = ["value"]
+    links: list[Link]
+
+
+class InputDescription(BaseModel):
+    title: str | None = None
+    description: str | None = None
+    minOccurs: int = 1
+    maxOccurs: int = 1
+    schema_: dict[str, Any] = Field(alias="schema", serialization_alias="schema")
+
+    model_config = ConfigDict(populate_by_name=True)
+
+
+class ProcessDescription(ProcessSummary):
+    inputs: dict[str, InputDescription]
+    outputs: dict[str, InputDescription]
+    inputSchema: dict[str, Any] = Field(
+        description="JSON schema of the whole 'inputs' object (model_json_schema of the process)"
+    )
+
+
+class ProcessList(BaseModel):
+    processes: list[ProcessSummary]
+    links: list[Link]
+
+
+class ExecuteRequest(BaseModel):
+    """Body of ``POST /processes/{id}/execution`` (OGC execute request)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    inputs: dict[str, Any] = Field(description="the process inputs; see GET /processes/{id}")
+    outputs: dict[str, Any] | None = Field(None, description="accepted and ignored: all outputs are returned")
+    response: Literal["raw", "document"] | None = Field(None, description="accepted and ignored")
+    subscriber: dict[str, Any] | None = Field(None, description="accepted and ignored (no callbacks)")
+
+
+class StatusInfo(BaseModel):
+    """The state of one job (OGC statusInfo), plus floclab's parent/attempt fields."""
+
+    jobID: str
+    processID: str
+    type: Literal["process"] = "process"
+    status: JobStatus
+    message: str | None = None
+    progress: int = Field(ge=0, le=100)
+    created: dt.datetime | None = None
+    started: dt.datetime | None = None
+    finished: dt.datetime | None = None
+    updated: dt.datetime | None = None
+    parentID: str | None = Field(None, description="the sweep this run belongs to")
+    attempts: int | None = Field(None, description="runs started so far (a dead worker's job is re-run)")
+    links: list[Link]
+
+
+class JobList(BaseModel):
+    jobs: list[StatusInfo]
+    links: list[Link]
+    numberMatched: int
+    numberReturned: int
+
+
+class WorkersHealth(BaseModel):
+    configured: int
+    alive: int
+    pids: list[int]
+
+
+class Health(BaseModel):
+    status: Literal["ok", "degraded"]
+    db: Literal["ok", "error"]
+    workers: WorkersHealth
+    version: str
+
+
+class LawSummary(BaseModel):
+    id: str
+    name: str
+    created: dt.datetime | None = None
+    sourceJobID: str | None = None
+    links: list[Link]
+
+
+class Law(LawSummary):
+    law: dict[str, Any] = Field(description="coefficients, exponents, uncertainties, deviation")
+
+
+class LawList(BaseModel):
+    laws: list[LawSummary]
+    links: list[Link]

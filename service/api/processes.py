@@ -1,0 +1,164 @@
+"""Processes: list, describe, execute (OGC API - Processes, Part 1: Core).
+
+``POST /processes/{id}/execution`` with ``Prefer: respond-async`` queues a
+job and answers 201 with ``Location: /jobs/{jobID}`` and its statusInfo.
+Without the header a synchronous process (``predict``) runs inline and its
+results come back with 200; a process that only runs asynchronously is
+queued anyway and answers 201 (the standard lets the server choose).
+An ``Idempotency-Key`` header makes a retry of the same request return the
+same job instead of a second one.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Header, Response
+from fastapi.encoders import jsonable_encoder
+from fastapi.responses import JSONResponse
+from pydantic import ValidationError
+
+from .. import problems
+from ..processes import PROCESSES, LimitError, Process, check_limits, execute_inline
+from .deps import ExecutorDep, ProcessDep, SettingsDep, StoreDep
+from .jobs import status_info
+from .links import job_href, process_links
+from .models import (
+    ExecuteRequest,
+    InputDescription,
+    Link,
+    ProcessDescription,
+    ProcessList,
+    ProcessSummary,
+    StatusInfo,
+)
+
+router = APIRouter(tags=["processes"])
+
+PROBLEMS = {
+    404: {"model": problems.ProblemDocument, "description": "no such process"},
+    413: {"model": problems.ProblemDocument, "description": "over a configured limit (body, particles, steps, sweep runs)"},
+    422: {"model": problems.ProblemDocument, "description": "invalid inputs, each bad field named"},
+}
+
+
+def _summary(process: Process) -> ProcessSummary:
+    return ProcessSummary(
+        id=process.id,
+        title=process.title,
+        description=process.description,
+        version=process.version,
+        jobControlOptions=(["sync-execute"] if process.sync else []) + ["async-execute", "dismiss"],
+        links=process_links(process.id),
+    )
+
+
+def _resolve(schema: Any, defs: dict[str, Any]) -> Any:
+    """Inline the ``$ref``s of a pydantic JSON schema (one input stands alone)."""
+    if isinstance(schema, dict):
+        ref = schema.get("$ref")
+        if isinstance(ref, str) and ref.startswith("#/$defs/"):
+            extra = {k: v for k, v in schema.items() if k != "$ref"}
+            return {**_resolve(defs[ref.removeprefix("#/$defs/")], defs), **extra}
+        return {k: _resolve(v, defs) for k, v in schema.items() if k != "$defs"}
+    if isinstance(schema, list):
+        return [_resolve(item, defs) for item in schema]
+    return schema
+
+
+def _describe(process: Process) -> ProcessDescription:
+    schema = process.inputs_model.model_json_schema()
+    defs = schema.get("$defs", {})
+    required = set(schema.get("required", []))
+    inputs = {
+        name: InputDescription(
+            title=prop.get("title"),
+            description=prop.get("description"),
+            minOccurs=1 if name in required else 0,
+            schema=_resolve(prop, defs),
+        )
+        for name, prop in schema.get("properties", {}).items()
+    }
+    outputs = {"result": InputDescription(title="results", schema={"type": "object"})}
+    return ProcessDescription(**_summary(process).model_dump(), inputs=inputs, outputs=outputs,
+                              inputSchema=schema)
+
+
+@router.get("/processes", response_model=ProcessList, summary="List the processes")
+def list_processes() -> ProcessList:
+    return ProcessList(
+        processes=[_summary(p) for p in PROCESSES.values() if p.available],
+        links=[Link(href="/processes", rel="self", type="application/json")],
+    )
+
+
+@router.get("/processes/{process_id}", response_model=ProcessDescription, response_model_by_alias=True,
+            summary="Describe a process and its input schema", responses={404: PROBLEMS[404]})
+def describe_process(process: ProcessDep) -> ProcessDescription:
+    return _describe(process)
+
+
+def validated_inputs(process: ProcessDep, request: ExecuteRequest, settings: SettingsDep) -> dict[str, Any]:
+    """The request's inputs parsed by the process's model and checked against the limits.
+
+    422 names each bad field (``inputs.D: Input should be greater than 0``); a
+    job over a configured limit is refused (LimitError) before anything is stored.
+    Returns the inputs as given (JSON), which is what the job stores.
+    """
+    try:
+        inputs = process.validate(request.inputs)
+    except ValidationError as exc:
+        raise problems.invalid_input([{**e, "loc": ("inputs", *e["loc"])} for e in exc.errors()]) from None
+    try:
+        check_limits(process.id, inputs, settings)
+    except LimitError:
+        raise
+    except ValueError as exc:  # e.g. a sweep point whose scene is impossible
+        raise problems.invalid_input([{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]) from None
+    return inputs.model_dump(mode="json", exclude_unset=True)
+
+
+def wants_async(prefer: str | None) -> bool:
+    tokens = [t.strip().lower() for t in (prefer or "").split(",")]
+    return "respond-async" in tokens
+
+
+@router.post(
+    "/processes/{process_id}/execution",
+    summary="Execute a process (queue a job, or run predict inline)",
+    status_code=201,
+    response_model=StatusInfo,
+    responses={
+        200: {"description": "results of a synchronous execution", "content": {"application/json": {}}},
+        201: {"description": "job queued; Location points at it"},
+        **PROBLEMS,
+        409: {"model": problems.ProblemDocument, "description": "Idempotency-Key reused for another request"},
+    },
+)
+def execute(
+    process: ProcessDep,
+    inputs: Annotated[dict[str, Any], Depends(validated_inputs)],
+    executor: ExecutorDep,
+    store: StoreDep,
+    settings: SettingsDep,
+    response: Response,
+    prefer: Annotated[str | None, Header(description="'respond-async' to queue a job")] = None,
+    idempotency_key: Annotated[str | None, Header(max_length=255)] = None,
+):
+    if process.sync and not wants_async(prefer):
+        return JSONResponse(run_inline(process, inputs, settings, store))
+    record, created = executor.submit(process.id, inputs, idempotency_key=idempotency_key)
+    response.headers["Location"] = job_href(record.id)
+    if wants_async(prefer):
+        response.headers["Preference-Applied"] = "respond-async"
+    if not created:
+        response.headers["Idempotent-Replayed"] = "true"
+    return status_info(record)
+
+
+def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any:
+    """A synchronous execution: the process's outputs, or a 422 naming what is wrong."""
+    try:
+        return jsonable_encoder(execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store))
+    except ValueError as exc:  # raised by the law for inputs it cannot evaluate
+        raise problems.invalid_input([{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]) from None

@@ -1,0 +1,89 @@
+"""The FastAPI application: factory and lifespan.
+
+``create_app(settings)`` wires the pieces together; nothing happens at
+import time. At start the lifespan migrates the database, opens the job
+store, makes sure the paper's law is there and starts the executor (local
+worker processes; none with ``workers=0``, e.g. in tests that only exercise
+HTTP); at shutdown it stops the workers (their running jobs go back to the queue) and
+closes the store. Follow a request from here: ``api/processes.py`` queues
+a job in ``queue.py`` through ``executors.py``, a worker of ``workers.py`` claims it and runs
+``processes.py``, which calls the engine.
+"""
+
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import Depends, FastAPI, Request
+
+from .. import __version__
+from . import db, problems
+from .api import jobs, landing, laws, processes
+from .api.body_limit import BodySizeLimit, BodyTooLarge, too_large
+from .auth import guard_writes
+from .executors import make_executor
+from .queue import IdempotencyConflict, JobNotFound, JobStore
+from .settings import Settings, get_settings
+
+
+@asynccontextmanager
+async def lifespan(app: FastAPI):
+    settings: Settings = app.state.settings
+    db.migrate(settings.database_url)
+    store = JobStore.from_settings(settings)
+    _ensure_paper_law(store)
+    executor = make_executor(settings, store).start()
+    app.state.store, app.state.executor = store, executor
+    try:
+        yield
+    finally:
+        executor.shutdown()
+        store.close()
+
+
+#: id of the paper's law in the store: the name ``predict`` knows it by
+PAPER_LAW_ID = "paper"
+
+
+def _ensure_paper_law(store: JobStore) -> None:
+    """The paper's law is always in /laws (inserted at the first start)."""
+    from floclab.engine.laws import paper_law
+
+    law = paper_law()
+    store.ensure_law(PAPER_LAW_ID, "Zhao et al. (2020), eqs. 3.2-3.5", law.model_dump(mode="json"))
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """A new application for ``settings`` (default: from FLOCLAB_* variables)."""
+    settings = settings or get_settings()
+    app = FastAPI(
+        title="floclab",
+        version=__version__,
+        summary="Cohesive-sediment flocculation: simulations, sweeps, laws and predictions",
+        description="OGC API - Processes (Part 1: Core) for the floclab engine. See docs/api.md.",
+        lifespan=lifespan,
+        dependencies=[Depends(guard_writes)],
+    )
+    app.state.settings = settings
+    app.state.store = None
+    app.state.executor = None
+
+    problems.install(app)
+
+    @app.exception_handler(JobNotFound)
+    async def _job_not_found(request: Request, exc: JobNotFound):
+        return problems.response(problems.no_such_job(exc.job_id), request.url.path)
+
+    @app.exception_handler(IdempotencyConflict)
+    async def _conflict(request: Request, exc: IdempotencyConflict):
+        problem = problems.Problem(409, "Idempotency-Key reused", str(exc), type="/problems/idempotency-conflict")
+        return problems.response(problem, request.url.path)
+
+    @app.exception_handler(BodyTooLarge)
+    async def _too_large(request: Request, exc: BodyTooLarge):
+        return problems.response(too_large(exc.limit), request.url.path)
+
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
+    for module in (landing, processes, jobs, laws):
+        app.include_router(module.router)
+    return app
