@@ -1,0 +1,365 @@
+"""The processes the service runs: a registry id -> :class:`Process`.
+
+A process is what OGC API - Processes calls a process: an id, a title and
+description, a version, an input schema (a pydantic model) and an
+``execute(inputs, ctx) -> outputs`` function. Workers look processes up
+here by the job's ``process`` column, so everything a worker can run is in
+this registry (plugins add to it: :func:`load_plugins`).
+
+``execute`` receives the validated inputs as a plain dict (JSON from the
+database) and a :class:`JobContext`; it returns a JSON-safe dict, raises to
+fail the job (the message becomes the job's message), or raises
+:class:`JobStopped` when ``ctx.should_stop()`` turned true.
+
+Engine modules (analysis, laws, calibrate) are imported inside ``execute``
+and input models are resolved lazily, so the registry imports fast and a
+missing optional module only affects its own process.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from pathlib import Path
+from typing import Any, Callable
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class JobStopped(Exception):
+    """Raised by a process that stopped early because ``should_stop()`` was true."""
+
+
+class LimitError(ValueError):
+    """A request exceeds a configured size limit (the API answers 413/422)."""
+
+    def __init__(self, limit: str, value: float, maximum: float, detail: str = ""):
+        self.limit = limit
+        self.value = value
+        self.maximum = maximum
+        msg = f"{limit}={value} exceeds the configured maximum {maximum}"
+        if detail:
+            msg += f" ({detail})"
+        super().__init__(msg)
+
+
+@dataclasses.dataclass
+class JobContext:
+    """What a running process may use: its job, the data folder, progress, cancellation.
+
+    ``progress(fraction, message)`` only records the latest value; the
+    worker's heartbeat thread writes it to the database every
+    ``heartbeat_seconds``. ``should_stop()`` is cheap (a flag the heartbeat
+    sets when the job was dismissed or the lease lost) and safe to poll
+    between engine chunks.
+    """
+
+    job_id: str
+    data_dir: Path
+    store: Any  # floclab.service.queue.JobStore
+    worker_id: str = "inline"
+    on_progress: Callable[[float, str | None], None] | None = None
+    stop_flag: Callable[[], bool] | None = None
+    detached: bool = False
+
+    def progress(self, fraction: float, message: str | None = None) -> None:
+        if self.on_progress is not None:
+            self.on_progress(max(0.0, min(1.0, float(fraction))), message)
+
+    def should_stop(self) -> bool:
+        return bool(self.stop_flag and self.stop_flag())
+
+    def spawn_children(self, children: list[tuple[str, dict]], outputs: dict | None = None):
+        """Queue child jobs and hand this job's status over to them (sweeps).
+
+        After this the worker does not complete the job: the store derives
+        it from the children (see JobStore.spawn_children).
+        """
+        records = self.store.spawn_children(self.job_id, self.worker_id, children, outputs=outputs)
+        self.detached = True
+        return records
+
+
+@dataclasses.dataclass
+class Process:
+    """One runnable process. ``inputs_ref`` is ``"module:Class"`` of its pydantic model."""
+
+    id: str
+    title: str
+    description: str
+    version: str
+    inputs_ref: str
+    execute: Callable[[dict, JobContext], dict]
+    sync: bool = False
+    _model: type[BaseModel] | None = dataclasses.field(default=None, repr=False)
+
+    @property
+    def inputs_model(self) -> type[BaseModel]:
+        """The pydantic input model (imported on first use)."""
+        if self._model is None:
+            module, _, name = self.inputs_ref.partition(":")
+            self._model = getattr(importlib.import_module(module), name)
+        return self._model
+
+    @property
+    def available(self) -> bool:
+        """False when the module that defines the inputs cannot be imported."""
+        try:
+            self.inputs_model
+        except (ImportError, AttributeError):
+            return False
+        return True
+
+    def validate(self, inputs: dict) -> BaseModel:
+        """The inputs as a model instance (pydantic ValidationError when bad)."""
+        return self.inputs_model.model_validate(inputs)
+
+
+PROCESSES: dict[str, Process] = {}
+
+
+def register(process: Process) -> Process:
+    """Add (or replace) a process in the registry."""
+    PROCESSES[process.id] = process
+    return process
+
+
+def get_process(process_id: str) -> Process:
+    """The process, or KeyError naming the known ones."""
+    try:
+        return PROCESSES[process_id]
+    except KeyError:
+        known = ", ".join(sorted(PROCESSES))
+        raise KeyError(f"no process {process_id!r}; known processes: {known}") from None
+
+
+def load_plugins(modules: list[str] | tuple[str, ...]) -> None:
+    """Import modules that register extra processes (workers do this at start)."""
+    for module in modules:
+        importlib.import_module(module)
+
+
+def _dump(value: Any) -> Any:
+    """JSON-safe form of a result object (pydantic model, dataclass, as_dict)."""
+    if isinstance(value, BaseModel):
+        return value.model_dump(mode="json")
+    if hasattr(value, "as_dict"):
+        return value.as_dict()
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return dataclasses.asdict(value)
+    return value
+
+
+# ------------------------------------------------------------------- limits
+def check_limits(process_id: str, inputs: BaseModel, settings) -> None:
+    """Refuse requests larger than the configured limits, before queueing.
+
+    Raises :class:`LimitError` with the limit's name, the requested value and
+    the maximum.
+    """
+    if process_id == "simulate":
+        _check_scene(inputs, settings)
+    elif process_id == "sweep":
+        runs = inputs.n_runs()
+        if runs > settings.max_sweep_runs:
+            raise LimitError("max_sweep_runs", runs, settings.max_sweep_runs, "runs in the sweep")
+        from floclab.engine.sweep import expand
+
+        for scene in expand(inputs):
+            _check_scene(scene, settings)
+    elif process_id == "fit-law":
+        if len(inputs.job_ids) > settings.max_sweep_runs:
+            raise LimitError("max_sweep_runs", len(inputs.job_ids), settings.max_sweep_runs,
+                             "jobs to fit")
+
+
+def _check_scene(scene, settings) -> None:
+    if scene.n_particles > settings.max_particles:
+        raise LimitError("max_particles", scene.n_particles, settings.max_particles)
+    if scene.n_steps > settings.max_steps:
+        raise LimitError("max_steps", scene.n_steps, settings.max_steps,
+                         f"t_end={scene.t_end} at dt={scene.time_step:.3g}")
+
+
+# ----------------------------------------------------------------- simulate
+def _simulate(inputs: dict, ctx: JobContext) -> dict:
+    """Run one scene, write its H5MD trajectory, summarize it."""
+    from floclab.engine import simulate
+    from floclab.engine.scene import Scene
+
+    from . import storage
+
+    scene = Scene.model_validate(inputs)
+
+    def progress(fraction: float, t: float) -> None:
+        ctx.progress(fraction, f"t = {t:.4g} of {scene.t_end:g}")
+
+    result = simulate(scene, progress=progress, should_stop=ctx.should_stop)
+    if not result.completed or ctx.should_stop():
+        raise JobStopped(f"stopped at t = {float(result.t[-1]):.4g}")
+    storage.write_trajectory(result, ctx.data_dir, ctx.job_id)
+    return {
+        "summary": _summary(result),
+        "trajectory": storage.trajectory_relpath(ctx.job_id),
+        "n_frames": result.n_frames,
+        "n_particles": result.n_particles,
+        "stats": _dump(dict(result.stats)),
+    }
+
+
+def _summary(result) -> dict:
+    try:
+        from floclab.engine.analysis import summarize
+    except ImportError:  # analysis not written yet: the bare observables
+        return {
+            "t": [float(x) for x in result.t],
+            "n_f": [int(x) for x in result.n_f],
+            "note": "floclab.engine.analysis unavailable: no fits",
+        }
+    return summarize(result)
+
+
+# -------------------------------------------------------------------- sweep
+def _sweep(inputs: dict, ctx: JobContext) -> dict:
+    """Expand the sweep and queue one simulate child per scene.
+
+    The parent is then released (no worker waits on it); the store derives
+    its progress and status from the children.
+    """
+    from floclab.engine.sweep import SweepRequest, expand
+
+    request = SweepRequest.model_validate(inputs)
+    scenes = expand(request)
+    children = [("simulate", s.model_dump(mode="json")) for s in scenes]
+    ctx.spawn_children(children, outputs={"n_runs": len(children)})
+    return {"n_runs": len(children)}
+
+
+# ------------------------------------------------------------------ fit-law
+class FitLawRequest(BaseModel):
+    """Refit the flocculation law from finished runs."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    job_ids: list[str] = Field(..., min_length=1, description="sweep or simulate job ids")
+    name: str | None = Field(None, description="name of the fitted law")
+    options: dict[str, Any] = Field(default_factory=dict, description="passed to refit_law")
+
+
+def gather_runs(store, job_ids: list[str]) -> list[dict]:
+    """Per-run records {job_id, scene, summary} of the successful simulate runs.
+
+    A sweep id contributes its successful children. Unknown ids or jobs that
+    are not finished raise ValueError naming them.
+    """
+    runs, problems = [], []
+    for job_id in job_ids:
+        job = store.get(job_id)
+        if job is None:
+            problems.append(f"{job_id}: no such job")
+            continue
+        if job.process == "sweep":
+            if job.status != "successful":
+                problems.append(f"{job_id}: sweep is {job.status}")
+                continue
+            members = [c for c in store.children(job_id) if c.status == "successful"]
+        elif job.process == "simulate":
+            if job.status != "successful":
+                problems.append(f"{job_id}: simulate job is {job.status}")
+                continue
+            members = [job]
+        else:
+            problems.append(f"{job_id}: a {job.process} job has no runs")
+            continue
+        for member in members:
+            runs.append({
+                "job_id": member.id,
+                "scene": member.inputs,
+                "summary": (member.outputs or {}).get("summary", {}),
+            })
+    if problems:
+        raise ValueError("cannot fit the law: " + "; ".join(problems))
+    return runs
+
+
+def _fit_law(inputs: dict, ctx: JobContext) -> dict:
+    from floclab.engine import laws
+
+    request = FitLawRequest.model_validate(inputs)
+    runs = gather_runs(ctx.store, request.job_ids)
+    ctx.progress(0.1, f"fitting {len(runs)} runs")
+    fitted = laws.refit_law(runs, **request.options)
+    body = _dump(fitted)
+    name = request.name or f"refit of {len(runs)} runs"
+    law = ctx.store.add_law(name, body, source_job_id=ctx.job_id)
+    return {"law_id": law["id"], "name": name, "n_runs": len(runs), "law": body}
+
+
+# ---------------------------------------------------------------- calibrate
+def _calibrate(inputs: dict, ctx: JobContext) -> dict:
+    from floclab.engine import calibrate
+
+    request = calibrate.CalibrationRequest.model_validate(inputs)
+    return _dump(calibrate.calibrate(request))
+
+
+# ------------------------------------------------------------------ predict
+def _predict(inputs: dict, ctx: JobContext) -> dict:
+    from floclab.engine import laws
+
+    request = laws.PredictRequest.model_validate(inputs)
+    return _dump(laws.predict(request))
+
+
+def execute_inline(process_id: str, inputs: dict, *, data_dir: Path, store=None) -> dict:
+    """Run a (sync) process in the calling thread, without a job (e.g. predict)."""
+    ctx = JobContext(job_id="inline", data_dir=Path(data_dir), store=store)
+    return get_process(process_id).execute(inputs, ctx)
+
+
+register(Process(
+    id="simulate",
+    title="Simulate one scene",
+    description="Run the cellular-flow DEM for one scene; outputs N_f(t), its fits "
+                "and an H5MD trajectory.",
+    version="1.0.0",
+    inputs_ref="floclab.engine.scene:Scene",
+    execute=_simulate,
+))
+register(Process(
+    id="sweep",
+    title="Parameter sweep",
+    description="A grid or Latin hypercube over scene parameters times seeds; one child "
+                "simulate job per run; progress and status aggregate the children.",
+    version="1.0.0",
+    inputs_ref="floclab.engine.sweep:SweepRequest",
+    execute=_sweep,
+))
+register(Process(
+    id="fit-law",
+    title="Refit the flocculation law",
+    description="Fit the paper's law (N_max and b power laws) to finished sweeps or runs "
+                "and store it as a law.",
+    version="1.0.0",
+    inputs_ref="floclab.service.processes:FitLawRequest",
+    execute=_fit_law,
+))
+register(Process(
+    id="calibrate",
+    title="Calibrate a model on a measured series",
+    description="Fit the free coefficients of Winterwerp, Kuprenas or the paper's law "
+                "to a measured floc-size series.",
+    version="1.0.0",
+    inputs_ref="floclab.engine.calibrate:CalibrationRequest",
+    execute=_calibrate,
+))
+register(Process(
+    id="predict",
+    title="Predict floc size",
+    description="Evaluate a flocculation law for given conditions (physical or "
+                "dimensionless); fast, may run synchronously.",
+    version="1.0.0",
+    inputs_ref="floclab.engine.laws:PredictRequest",
+    execute=_predict,
+    sync=True,
+))

@@ -1,0 +1,81 @@
+"""Service settings: one pydantic-settings class, environment variables FLOCLAB_*.
+
+The embedded default needs no configuration at all: a data folder in the
+working directory, a SQLite file inside it, as many local workers as cores.
+Every field can be set by an environment variable with the ``FLOCLAB_``
+prefix (``FLOCLAB_WORKERS=2``, ``FLOCLAB_DATA_DIR=/srv/floclab``) or passed
+to the constructor (the CLI maps its flags onto constructor arguments).
+"""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def _default_workers() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+class Settings(BaseSettings):
+    """Configuration of one service instance (API, store, workers, storage)."""
+
+    model_config = SettingsConfigDict(env_prefix="FLOCLAB_", extra="ignore")
+
+    data_dir: Path = Field(Path("floclab-data"), description="trajectories, plots, database")
+    database_url: str | None = Field(
+        None, description="SQLAlchemy URL; default sqlite:///<data_dir>/floclab.sqlite"
+    )
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+
+    workers: int = Field(default_factory=_default_workers, ge=0, description="local worker processes")
+    lease_seconds: float = Field(30.0, gt=0, description="a claim is lost unless renewed this often")
+    heartbeat_seconds: float = Field(2.0, gt=0, description="lease renewal and progress interval")
+    max_attempts: int = Field(3, ge=1, description="runs of a job before it is failed")
+    dismiss_grace_seconds: float = Field(
+        10.0, ge=0, description="a dismissed job still running after this is SIGKILLed"
+    )
+    supervisor_seconds: float = Field(1.0, gt=0, description="supervisor loop period")
+    poll_seconds: float = Field(0.25, gt=0, description="idle workers look for work this often")
+
+    # size limits (checked by processes.check_limits before a job is queued)
+    max_particles: int = Field(2000, ge=1)
+    max_steps: int = Field(50_000_000, ge=1)
+    max_sweep_runs: int = Field(1000, ge=1)
+    max_upload_bytes: int = Field(10_000_000, ge=1)
+
+    plugins: list[str] = Field(
+        default_factory=list,
+        description="modules imported by the API and every worker to register extra processes",
+    )
+
+    api_token: str | None = Field(None, description="bearer token guarding writes; None = open")
+
+    @model_validator(mode="after")
+    def _defaults(self) -> "Settings":
+        if self.database_url is None:
+            self.database_url = f"sqlite:///{Path(self.data_dir).resolve() / 'floclab.sqlite'}"
+        return self
+
+    @property
+    def trajectories_dir(self) -> Path:
+        return Path(self.data_dir) / "trajectories"
+
+    @property
+    def plots_dir(self) -> Path:
+        return Path(self.data_dir) / "plots"
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings read from the environment (cached).
+
+    Tests and the app factory may build their own ``Settings(...)`` instead;
+    call ``get_settings.cache_clear()`` after changing the environment.
+    """
+    return Settings()

@@ -1,0 +1,363 @@
+"""Local worker processes: claim a job, run it with a heartbeat, report, repeat.
+
+Why it is built this way:
+
+* **Long-lived processes, 'spawn' context.** A worker imports the engine
+  once and keeps it: numba compiles each kernel once per process (and loads
+  it from its on-disk cache after the first time), so the second job of a
+  worker starts at once. 'spawn' rather than 'fork' because the parent runs
+  threads (uvicorn, the supervisor) and holds SQLite connections, neither of
+  which survives a fork safely.
+* **The database is the only channel for work.** A worker claims jobs from
+  the store (atomically, see :mod:`floclab.service.queue`) and writes
+  progress and results back to it. Nothing is lost if the parent dies: the
+  jobs stay in the database, and their leases expire.
+* **A heartbeat thread per job** renews the lease every
+  ``heartbeat_seconds`` and writes the latest progress. When the store
+  answers that the worker no longer owns the job (dismissed, or the lease
+  was lost), the thread raises the job's stop flag; the engine polls it
+  between chunks and returns early (cooperative cancellation).
+* **A supervisor thread in the parent** queues again the jobs of dead
+  workers (:meth:`JobStore.requeue_expired`), restarts dead workers, and
+  SIGKILLs a worker that still runs a job it no longer owns after
+  ``dismiss_grace_seconds`` (a process that never polls ``should_stop``).
+
+Each worker publishes the id of the job it runs in a small shared array, so
+the parent can report "worker pid -> job" (:meth:`WorkerPool.workers`, used
+by /health and the tests) without asking the workers.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+import traceback
+import uuid
+from dataclasses import dataclass, field
+
+from .db import RUNNING
+from .settings import Settings
+
+log = logging.getLogger("floclab.workers")
+
+_JOB_ID_BYTES = 64
+
+
+def _format_error(exc: BaseException) -> str:
+    from floclab.engine.errors import SimulationError
+
+    if isinstance(exc, SimulationError):
+        return f"simulation failed: {exc}"
+    text = str(exc).strip() or type(exc).__name__
+    return f"{type(exc).__name__}: {text}"
+
+
+# ================================================================ the worker
+class _Heartbeat(threading.Thread):
+    """Renews the lease and reports progress; raises ``stop`` when the job is lost."""
+
+    def __init__(self, store, job_id: str, worker_id: str, period: float):
+        super().__init__(name=f"heartbeat-{job_id[:8]}", daemon=True)
+        self.store = store
+        self.job_id = job_id
+        self.worker_id = worker_id
+        self.period = period
+        self.stop = threading.Event()  # the job must stop (dismissed / lease lost)
+        self.done = threading.Event()  # the job has returned; end the thread
+        self.progress = 0.0
+        self.message: str | None = None
+        self._lock = threading.Lock()
+
+    def update(self, fraction: float, message: str | None) -> None:
+        with self._lock:
+            self.progress = 100.0 * fraction
+            if message is not None:
+                self.message = message
+
+    def run(self) -> None:
+        while not self.done.wait(self.period):
+            with self._lock:
+                progress, message = self.progress, self.message
+            try:
+                owned = self.store.heartbeat(self.job_id, self.worker_id, progress, message)
+            except Exception:  # a locked database: try again next period
+                log.exception("heartbeat of job %s failed", self.job_id)
+                continue
+            if not owned:
+                self.stop.set()
+                return
+
+
+def run_one(store, job, worker_id: str, settings: Settings, shutdown: threading.Event | None = None) -> str:
+    """Run one claimed job to its end; returns what happened (for logs and tests).
+
+    'successful', 'failed', 'detached' (a sweep parent handed to its
+    children), 'stopped' (dismissed or lease lost: nothing is written),
+    'released' (the worker is shutting down: the job goes back to the queue).
+    """
+    from .processes import JobContext, JobStopped, get_process
+
+    beat = _Heartbeat(store, job.id, worker_id, settings.heartbeat_seconds)
+
+    def should_stop() -> bool:
+        return beat.stop.is_set() or (shutdown is not None and shutdown.is_set())
+
+    ctx = JobContext(
+        job_id=job.id,
+        data_dir=settings.data_dir,
+        store=store,
+        worker_id=worker_id,
+        on_progress=beat.update,
+        stop_flag=should_stop,
+    )
+    beat.start()
+    try:
+        process = get_process(job.process)
+        outputs = process.execute(job.inputs, ctx)
+    except JobStopped:
+        outputs = None
+    except Exception as exc:  # the job fails; the worker lives on
+        beat.done.set()
+        if not should_stop():
+            log.error("job %s failed:\n%s", job.id, traceback.format_exc())
+            store.fail(job.id, worker_id, _format_error(exc))
+            return "failed"
+        outputs = None
+    finally:
+        beat.done.set()
+        beat.join(timeout=5)
+    if ctx.detached:
+        return "detached"
+    if beat.stop.is_set():
+        return "stopped"
+    if shutdown is not None and shutdown.is_set():
+        store.release(job.id, worker_id, "the worker shut down")
+        return "released"
+    if outputs is None:
+        store.fail(job.id, worker_id, "the process stopped without a result")
+        return "failed"
+    return "successful" if store.complete(job.id, worker_id, outputs) else "stopped"
+
+
+def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -> None:
+    """Entry point of a worker process (spawned; everything it needs is passed in)."""
+    # Ctrl-C in a terminal reaches the whole process group: let the parent
+    # decide; SIGTERM asks for a clean stop.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    stop_local = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop_local.set())
+
+    from .processes import load_plugins
+    from .queue import JobStore
+
+    settings = Settings(**settings_dict)
+    load_plugins(settings.plugins)
+    store = JobStore(settings.database_url, lease_seconds=settings.lease_seconds,
+                     max_attempts=settings.max_attempts)
+
+    class _Either:  # stop when the pool or a SIGTERM says so
+        def is_set(self) -> bool:
+            return shutdown.is_set() or stop_local.is_set()
+
+    stopping = _Either()
+    try:
+        while not stopping.is_set():
+            try:
+                job = store.claim(worker_id)
+            except Exception:
+                log.exception("worker %s: claim failed", worker_id)
+                job = None
+            if job is None:
+                if wake.wait(settings.poll_seconds):
+                    wake.clear()  # every waiting worker has been woken by now
+                continue
+            current.value = job.id.encode()
+            try:
+                run_one(store, job, worker_id, settings, stopping)
+            finally:
+                current.value = b""
+    finally:
+        store.close()
+
+
+# ================================================================ the pool
+@dataclass
+class _Slot:
+    index: int
+    worker_id: str = ""
+    process: mp.process.BaseProcess | None = None
+    current: object = None  # shared char array: the job being run
+    unowned_since: float | None = None
+    restarts: int = 0
+    history: list[int] = field(default_factory=list)
+
+
+class WorkerPool:
+    """``settings.workers`` local worker processes and their supervisor.
+
+    ``store`` is the parent's JobStore (used by the supervisor). Start with
+    :meth:`start`, stop with :meth:`stop`; :meth:`workers` lists pid and job
+    of each worker; :meth:`notify` wakes idle workers after a submission.
+    """
+
+    def __init__(self, settings: Settings, store=None):
+        from .queue import JobStore
+
+        self.settings = settings
+        self.store = store or JobStore.from_settings(settings)
+        self._ctx = mp.get_context("spawn")
+        self._wake = self._ctx.Event()
+        self._shutdown = self._ctx.Event()
+        self._slots = [_Slot(i) for i in range(settings.workers)]
+        self._lock = threading.Lock()
+        self._supervisor: threading.Thread | None = None
+        self._stopping = threading.Event()
+        self.pool_id = uuid.uuid4().hex[:8]
+
+    # ------------------------------------------------------------ lifecycle
+    def start(self) -> "WorkerPool":
+        """Spawn the workers and the supervisor thread; returns self."""
+        os.makedirs(self.settings.data_dir, exist_ok=True)
+        self._stopping.clear()
+        self._shutdown.clear()
+        with self._lock:
+            for slot in self._slots:
+                self._spawn(slot)
+        self._supervisor = threading.Thread(target=self._supervise, name="floclab-supervisor",
+                                            daemon=True)
+        self._supervisor.start()
+        return self
+
+    def _spawn(self, slot: _Slot) -> None:
+        slot.worker_id = f"{os.uname().nodename}:{self.pool_id}:{slot.index}:{uuid.uuid4().hex[:6]}"
+        slot.current = self._ctx.Array(ctypes.c_char, _JOB_ID_BYTES, lock=False)
+        slot.unowned_since = None
+        slot.process = self._ctx.Process(
+            target=_worker_main,
+            args=(self.settings.model_dump(mode="json"), slot.worker_id, slot.current,
+                  self._wake, self._shutdown),
+            name=f"floclab-worker-{slot.index}",
+            daemon=True,
+        )
+        slot.process.start()
+        slot.history.append(slot.process.pid)
+        log.info("worker %s started (pid %s)", slot.worker_id, slot.process.pid)
+
+    def stop(self, timeout: float = 10.0) -> None:
+        """Stop the workers: running jobs stop at their next chunk and go back
+        to the queue (not counted as an attempt); stragglers are killed."""
+        self._stopping.set()
+        self._shutdown.set()
+        self._wake.set()
+        if self._supervisor is not None:
+            self._supervisor.join(timeout=5)
+        deadline = time.monotonic() + timeout
+        for slot in self._slots:
+            if slot.process is not None:
+                slot.process.join(timeout=max(0.0, deadline - time.monotonic()))
+        for slot in self._slots:
+            proc = slot.process
+            if proc is not None and proc.is_alive():
+                log.warning("worker %s did not stop; killing pid %s", slot.worker_id, proc.pid)
+                proc.kill()
+                proc.join(timeout=5)
+                job_id = _read(slot.current)
+                if job_id:  # give its job back at once instead of waiting for the lease
+                    self.store.release(job_id, slot.worker_id, "the service stopped")
+
+    def __enter__(self) -> "WorkerPool":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def notify(self) -> None:
+        """Wake idle workers (call after a submission; they also poll)."""
+        self._wake.set()
+
+    # -------------------------------------------------------------- status
+    def workers(self) -> list[dict]:
+        """[{index, worker_id, pid, alive, job_id, restarts}] of the workers."""
+        with self._lock:
+            return [
+                {
+                    "index": s.index,
+                    "worker_id": s.worker_id,
+                    "pid": s.process.pid if s.process else None,
+                    "alive": bool(s.process and s.process.is_alive()),
+                    "job_id": _read(s.current) or None,
+                    "restarts": s.restarts,
+                }
+                for s in self._slots
+            ]
+
+    @property
+    def pids(self) -> list[int]:
+        return [w["pid"] for w in self.workers() if w["pid"]]
+
+    def worker_of(self, job_id: str) -> dict | None:
+        """The worker running ``job_id`` now, or None."""
+        return next((w for w in self.workers() if w["job_id"] == job_id), None)
+
+    # ----------------------------------------------------------- supervisor
+    def _supervise(self) -> None:
+        while not self._stopping.wait(self.settings.supervisor_seconds):
+            try:
+                self.supervise_once()
+            except Exception:  # keep supervising whatever happens
+                log.exception("supervisor pass failed")
+
+    def supervise_once(self) -> None:
+        """One pass: requeue expired leases, kill stuck workers, restart dead ones."""
+        self.store.requeue_expired()
+        now = time.monotonic()
+        with self._lock:
+            for slot in self._slots:
+                proc = slot.process
+                if proc is None or self._stopping.is_set():
+                    continue
+                if not proc.is_alive():
+                    log.warning("worker %s (pid %s) died with exit code %s; restarting",
+                                slot.worker_id, proc.pid, proc.exitcode)
+                    proc.join(timeout=1)
+                    job_id = _read(slot.current)
+                    if job_id:  # no need to wait for its lease to run out
+                        self.store.expire_lease(job_id, slot.worker_id)
+                    slot.restarts += 1
+                    self._spawn(slot)
+                    continue
+                self._check_owned(slot, now)
+
+    def _check_owned(self, slot: _Slot, now: float) -> None:
+        """SIGKILL a worker that keeps running a job it no longer owns."""
+        job_id = _read(slot.current)
+        if not job_id:
+            slot.unowned_since = None
+            return
+        job = self.store.get(job_id)
+        owned = job is not None and job.status == RUNNING and job.worker_id == slot.worker_id
+        if owned:
+            slot.unowned_since = None
+            return
+        if slot.unowned_since is None:
+            slot.unowned_since = now
+            return
+        if now - slot.unowned_since >= self.settings.dismiss_grace_seconds:
+            log.warning("worker %s still runs job %s (%s) after %.1f s; SIGKILL pid %s",
+                        slot.worker_id, job_id, job.status if job else "deleted",
+                        now - slot.unowned_since, slot.process.pid)
+            os.kill(slot.process.pid, signal.SIGKILL)
+            slot.process.join(timeout=5)
+            slot.restarts += 1
+            self._spawn(slot)
+
+
+def _read(array) -> str:
+    if array is None:
+        return ""
+    return bytes(array.value).decode(errors="replace")
