@@ -4,22 +4,24 @@ from __future__ import annotations
 
 import json
 import time
-from typing import Annotated, Any, Literal
+from enum import Enum
+from typing import Annotated, Any
 
 import anyio
 from fastapi import APIRouter, Query, Request
-from fastapi.responses import FileResponse, Response, StreamingResponse
+from fastapi.responses import FileResponse, StreamingResponse
 
 from .. import problems
 from ..queue import JobRecord
 from ..storage import plots_dir, trajectory_path
 from . import plots
 from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep
-from .links import PLOTS, TRAJECTORY_PROCESSES, job_links
+from .links import TRAJECTORY_PROCESSES, job_links
 from .models import JSON, JobList, JobStatus, Link, StatusInfo
 
 router = APIRouter(tags=["jobs"])
 
+PlotName = Enum("PlotName", {name: name for name in plots.PLOTS}, type=str)
 NOT_FOUND = {404: {"model": problems.ProblemDocument, "description": "no such job, or not available yet"}}
 #: an events stream without news sends a comment this often (keeps proxies from closing it)
 KEEPALIVE_SECONDS = 15.0
@@ -123,10 +125,12 @@ def trajectory(job: JobDep, settings: SettingsDep) -> FileResponse:
 
 
 @router.get("/jobs/{job_id}/plots/{name}.png", summary="A plot of a simulate job as PNG",
-            response_class=Response, responses={**NOT_FOUND, 200: {"content": {"image/png": {}}}})
-def plot(job: JobDep, name: Literal[tuple(PLOTS)], settings: SettingsDep) -> Response:  # type: ignore[valid-type]
-    source = _trajectory(job, settings)
-    png = plots.cached_png(name, source, plots_dir(settings.data_dir, job.id) / f"{name}.png")
+            response_class=FileResponse, responses={**NOT_FOUND, 200: {"content": {"image/png": {}}}})
+def plot(job: JobDep, name: PlotName, settings: SettingsDep) -> FileResponse:
+    if job.process not in TRAJECTORY_PROCESSES:
+        raise problems.not_found(f"job {job.id} is a {job.process} job; only simulate jobs have plots")
+    require_successful(job)
+    png = plots.cached_png(name.value, job.outputs or {}, plots_dir(settings.data_dir, job.id))
     return FileResponse(png, media_type="image/png")
 
 

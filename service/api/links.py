@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from ..queue import JobRecord
 from .models import JSON, REL_EXECUTE, REL_JOB_LIST, REL_RESULTS, Link
+from .plots import PLOTS
 
 #: processes whose successful jobs have a trajectory file and plots
 TRAJECTORY_PROCESSES = frozenset({"simulate"})
-PLOTS = {"nf": "N_f(t) with its exponential fit", "sizes": "floc size distribution with its log-normal"}
 
 
 def job_href(job_id: str) -> str:

@@ -1,8 +1,9 @@
-"""PNG plots of a finished run, drawn once from its trajectory and then served from disk.
+"""PNG plots of a finished run, drawn once from its stored summary and then served from disk.
 
-The drawing is the analysis engine's (:mod:`floclab.engine.plots`); this
-module only decides where the file goes and writes it atomically, so two
-requests racing for the same plot both get a complete file.
+The drawing is the analysis engine's (:mod:`floclab.engine.plots`, which
+plots the JSON summary a simulate job keeps in its outputs); this module
+only picks the figure, puts the file in the job's plot folder and writes it
+atomically, so two requests racing for the same plot both get a whole file.
 """
 
 from __future__ import annotations
@@ -11,31 +12,33 @@ import os
 import tempfile
 from pathlib import Path
 
+from .. import problems
 
-def cached_png(name: str, trajectory: Path, out: Path) -> Path:
-    """The plot ``name`` ('nf' or 'sizes') of the run in ``trajectory``, at ``out``."""
+#: plot name -> its title (the routes and the job links use these names)
+PLOTS = {"nf": "N_f(t) with its exponential fit", "sizes": "floc size distribution with its log-normal"}
+
+
+def draw(name: str, summary: dict) -> bytes:
+    from floclab.engine import plots
+
+    if name == "nf":
+        return plots.plot_nf(summary["t"], summary["n_f"], summary.get("fit"))
+    return plots.plot_size_distribution(summary["size_distribution"])
+
+
+def cached_png(name: str, outputs: dict, folder: Path) -> Path:
+    """The plot ``name`` of a run whose outputs are ``outputs``, as a file in ``folder``."""
+    out = folder / f"{name}.png"
     if out.is_file():
         return out
-    from floclab.engine.h5md import read_result
-
-    result = read_result(trajectory)
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".png", dir=out.parent)
-    os.close(fd)
+    summary = outputs.get("summary") or {}
+    if "fit" not in summary or "size_distribution" not in summary:
+        raise problems.not_found("this run's summary has no fits to plot (it was analysed without them)")
+    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".png", dir=folder)
     try:
-        _draw(name, result, Path(tmp))
+        with os.fdopen(fd, "wb") as f:
+            f.write(draw(name, summary))
         os.replace(tmp, out)
     finally:
         Path(tmp).unlink(missing_ok=True)
     return out
-
-
-def _draw(name: str, result, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from floclab.engine import plots
-
-    if name == "nf":
-        plots.plot_nf(result, path)
-    else:
-        plots.plot_sizes(result, path)
