@@ -1,0 +1,286 @@
+"""The job store on a real SQLite file: submission, claims, leases, dismissal, sweeps, laws."""
+
+from __future__ import annotations
+
+import datetime as dt
+import multiprocessing as mp
+import threading
+
+import pytest
+from sqlalchemy import inspect, text
+
+from floclab.service import db
+from floclab.service.queue import IdempotencyConflict, JobNotFound, JobStore
+
+
+@pytest.fixture()
+def url(tmp_path):
+    url = f"sqlite:///{tmp_path / 'jobs.sqlite'}"
+    db.migrate(url)
+    return url
+
+
+@pytest.fixture()
+def store(url):
+    store = JobStore(url, lease_seconds=5, max_attempts=3)
+    yield store
+    store.close()
+
+
+def later(seconds: float) -> dt.datetime:
+    return db.utcnow() + dt.timedelta(seconds=seconds)
+
+
+# ------------------------------------------------------------------ schema
+def test_migrate_creates_schema_and_is_idempotent(url):
+    db.migrate(url)  # second run: nothing to do
+    engine = db.make_engine(url)
+    try:
+        tables = set(inspect(engine).get_table_names())
+        assert {"jobs", "laws", "alembic_version"} <= tables
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0001"
+            assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+            assert conn.execute(text("PRAGMA busy_timeout")).scalar() == db.BUSY_TIMEOUT_MS
+    finally:
+        engine.dispose()
+
+
+def test_writes_begin_immediate(store):
+    seen = []
+    from sqlalchemy import event
+
+    @event.listens_for(store.engine, "before_cursor_execute")
+    def log(conn, cursor, statement, *args):
+        if statement.startswith("BEGIN"):
+            seen.append(statement)
+
+    store.submit("simulate", {"N": 3})
+    store.get("nope")
+    assert seen == ["BEGIN IMMEDIATE", "BEGIN DEFERRED"]
+
+
+# -------------------------------------------------------------- submission
+def test_submit_get_list(store):
+    a, created = store.submit("simulate", {"N": 10})
+    assert created and a.status == "accepted" and a.attempts == 0 and a.max_attempts == 3
+    b, _ = store.submit("sweep", {"grid": {}})
+    assert store.get(a.id) == a
+    assert store.get("missing") is None
+    jobs, total = store.list()
+    assert total == 2 and [j.id for j in jobs] == [b.id, a.id]  # newest first
+    jobs, total = store.list(process="simulate")
+    assert total == 1 and jobs[0].id == a.id
+    jobs, total = store.list(status=["accepted"], limit=1, offset=1)
+    assert total == 2 and len(jobs) == 1
+    assert a.to_dict()["created"].endswith("+00:00")
+
+
+def test_idempotent_submission(store):
+    first, created = store.submit("simulate", {"N": 10, "Co": 1e-3}, idempotency_key="k1")
+    again, created_again = store.submit("simulate", {"Co": 1e-3, "N": 10}, idempotency_key="k1")
+    assert created and not created_again and again.id == first.id
+    with pytest.raises(IdempotencyConflict) as err:
+        store.submit("simulate", {"N": 11}, idempotency_key="k1")
+    assert first.id in str(err.value)
+    assert store.list()[1] == 1
+
+
+# ------------------------------------------------------------------ claims
+def test_claim_takes_oldest_and_sets_lease(store):
+    a, _ = store.submit("simulate", {"i": 0})
+    b, _ = store.submit("simulate", {"i": 1})
+    job = store.claim("w1", lease_seconds=10)
+    assert job.id == a.id and job.status == "running" and job.worker_id == "w1"
+    assert job.attempts == 1 and job.started is not None
+    assert job.lease_expires > later(9)
+    assert store.claim("w2").id == b.id
+    assert store.claim("w3") is None
+
+
+def _claim_all(url: str, worker: str, out) -> None:
+    store = JobStore(url)
+    while (job := store.claim(worker)) is not None:
+        out.put((worker, job.id))
+    out.put((worker, None))
+    store.close()
+
+
+def test_concurrent_claims_in_processes_take_each_job_once(store, url):
+    ids = {store.submit("simulate", {"i": i})[0].id for i in range(60)}
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    procs = [ctx.Process(target=_claim_all, args=(url, f"p{i}", out)) for i in range(3)]
+    for p in procs:
+        p.start()
+    claimed, finished = [], 0
+    while finished < len(procs):
+        worker, job_id = out.get(timeout=60)
+        if job_id is None:
+            finished += 1
+        else:
+            claimed.append(job_id)
+    for p in procs:
+        p.join(timeout=10)
+    assert sorted(claimed) == sorted(ids)  # every job once, none twice
+    assert store.counts()["running"] == 60
+
+
+def test_concurrent_claims_in_threads(store, url):
+    ids = {store.submit("simulate", {"i": i})[0].id for i in range(40)}
+    stores = [JobStore(url) for _ in range(4)]
+    got: list[str] = []
+    lock = threading.Lock()
+
+    def work(s, name):
+        while (job := s.claim(name)) is not None:
+            with lock:
+                got.append(job.id)
+
+    threads = [threading.Thread(target=work, args=(s, f"t{i}")) for i, s in enumerate(stores)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert sorted(got) == sorted(ids)
+    for s in stores:
+        s.close()
+
+
+# ------------------------------------------------------------------ leases
+def test_heartbeat_renews_and_reports_progress(store):
+    store.submit("simulate", {})
+    job = store.claim("w1", lease_seconds=1)
+    assert store.heartbeat(job.id, "w1", 42.0, "halfway", lease_seconds=30)
+    now = store.get(job.id)
+    assert now.progress == 42.0 and now.message == "halfway" and now.lease_expires > later(25)
+    assert not store.heartbeat(job.id, "intruder", 50.0)
+
+
+def test_complete_and_fail(store):
+    store.submit("simulate", {"a": 1})
+    store.submit("simulate", {"a": 2})
+    one, two = store.claim("w"), store.claim("w")
+    assert not store.complete(one.id, "other", {"x": 1})
+    assert store.complete(one.id, "w", {"x": 1})
+    assert not store.complete(one.id, "w", {"x": 2})  # already finished
+    done = store.get(one.id)
+    assert done.status == "successful" and done.outputs == {"x": 1} and done.progress == 100
+    assert done.finished is not None and done.lease_expires is None
+    assert store.fail(two.id, "w", "simulation failed: NaN at t=3")
+    assert store.get(two.id).status == "failed"
+    assert store.get(two.id).message == "simulation failed: NaN at t=3"
+
+
+def test_expired_lease_requeues_then_runs_again(store):
+    job, _ = store.submit("simulate", {})
+    store.claim("dead", lease_seconds=1)
+    assert store.requeue_expired() == []  # lease still valid
+    changed = store.requeue_expired(now=later(2))
+    assert [j.id for j in changed] == [job.id]
+    again = store.get(job.id)
+    assert again.status == "accepted" and again.worker_id is None and again.attempts == 1
+    assert "dead" in again.message
+    assert not store.heartbeat(job.id, "dead", 10)  # the dead worker lost it
+    second = store.claim("alive")
+    assert second.id == job.id and second.attempts == 2
+    assert store.complete(job.id, "alive", {"ok": True})
+    assert store.get(job.id).status == "successful"
+
+
+def test_max_attempts_then_failed_with_reason(store):
+    job, _ = store.submit("simulate", {}, max_attempts=2)
+    for attempt in (1, 2):
+        claimed = store.claim(f"w{attempt}", lease_seconds=1)
+        assert claimed.attempts == attempt
+        store.requeue_expired(now=later(2))
+    final = store.get(job.id)
+    assert final.status == "failed" and final.finished is not None
+    assert "after 2 attempts" in final.message and "w2" in final.message
+    assert store.claim("w3") is None
+
+
+def test_expire_lease_and_release(store):
+    a, _ = store.submit("simulate", {"a": 1})
+    store.claim("w")
+    assert store.expire_lease(a.id, "w")
+    assert [j.id for j in store.requeue_expired()] == [a.id]
+    again = store.claim("w2")
+    assert store.release(again.id, "w2", "shutdown")
+    back = store.get(a.id)
+    assert back.status == "accepted" and back.attempts == 1  # release does not count
+
+
+# ----------------------------------------------------------------- dismiss
+def test_dismiss(store):
+    queued, _ = store.submit("simulate", {"a": 1})
+    running, _ = store.submit("simulate", {"a": 2})
+    assert store.dismiss(queued.id).status == "dismissed"
+    assert store.claim("w").id == running.id  # the dismissed one is skipped
+    assert store.dismiss(running.id).status == "dismissed"
+    assert not store.heartbeat(running.id, "w", 50)  # the worker must stop
+    assert not store.complete(running.id, "w", {"late": True})
+    assert store.get(running.id).outputs is None
+    with pytest.raises(JobNotFound):
+        store.dismiss("missing")
+
+
+# ------------------------------------------------------------------ sweeps
+def test_sweep_parent_follows_children(store):
+    parent, _ = store.submit("sweep", {"grid": {"St": [0.1, 1]}})
+    assert store.claim("w").id == parent.id
+    kids = store.spawn_children(parent.id, "w", [("simulate", {"St": 0.1}), ("simulate", {"St": 1})])
+    assert [k.parent_id for k in kids] == [parent.id] * 2
+    p = store.get(parent.id)
+    assert p.status == "running" and p.worker_id is None and p.lease_expires is None
+    assert len(p.outputs["runs"]) == 2 and p.progress == 0
+    # running twice (first worker died after spawning) does not duplicate children
+    assert store.spawn_children(parent.id, "w", [("simulate", {})]) == []
+    first = store.claim("w1")
+    store.heartbeat(first.id, "w1", 50)
+    assert store.get(parent.id).progress == pytest.approx(25)
+    store.complete(first.id, "w1", {"summary": {}})
+    second = store.claim("w2")
+    store.fail(second.id, "w2", "boom")
+    p = store.get(parent.id)
+    assert p.status == "successful" and p.finished is not None
+    assert p.outputs["counts"]["successful"] == 1 and p.outputs["counts"]["failed"] == 1
+    assert "1 of 2 runs successful" in p.message
+    assert [c.id for c in store.children(parent.id)] == [k.id for k in kids]
+    assert store.list(parent_id=parent.id)[1] == 2
+
+
+def test_sweep_all_failed_and_dismissed_parent(store):
+    parent, _ = store.submit("sweep", {})
+    store.claim("w")
+    store.spawn_children(parent.id, "w", [("simulate", {"i": 0}), ("simulate", {"i": 1})])
+    kid = store.claim("w1")
+    store.dismiss(parent.id)
+    assert store.get(kid.id).status == "dismissed"
+    assert all(c.status == "dismissed" for c in store.children(parent.id))
+    assert store.get(parent.id).status == "dismissed"
+
+    other, _ = store.submit("sweep", {"x": 1})
+    store.claim("w")
+    store.spawn_children(other.id, "w", [("simulate", {"j": 0})])
+    k = store.claim("w1")
+    store.fail(k.id, "w1", "bad")
+    assert store.get(other.id).status == "failed"
+
+
+def test_empty_sweep_is_successful(store):
+    parent, _ = store.submit("sweep", {})
+    store.claim("w")
+    store.spawn_children(parent.id, "w", [])
+    assert store.get(parent.id).status == "successful"
+
+
+# -------------------------------------------------------------------- laws
+def test_laws(store):
+    paper = store.ensure_law("paper", "Zhao et al. 2020", {"a1": 1})
+    assert store.ensure_law("paper", "other", {"a1": 2})["body"] == {"a1": 1}
+    job, _ = store.submit("fit-law", {})
+    fitted = store.add_law("refit", {"a1": 3}, source_job_id=job.id)
+    assert [law["id"] for law in store.list_laws()] == [paper["id"], fitted["id"]]
+    assert store.get_law(fitted["id"])["source_job_id"] == job.id
+    assert store.get_law("nope") is None
