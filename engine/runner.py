@@ -100,12 +100,15 @@ def force_components(i, x, u, w, uf, start, nbr, shift, spring, uin, prm,
 class _State:
     """All arrays of a run, owned in one place and passed to the kernel."""
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, initial: "InitialState | None" = None):
         n = scene.n_particles
         self.scene = scene
-        self.x = initial_positions(scene)
-        self.u = np.zeros((n, 2))
-        self.w = np.zeros(n)
+        if initial is None:
+            self.x = initial_positions(scene)
+            self.u = np.zeros((n, 2))
+            self.w = np.zeros(n)
+        else:
+            self.x, self.u, self.w = initial.arrays(n)
         self.uf = np.zeros((n, 2))
         self.F = np.zeros((n, 2))
         self.T = np.zeros(n)
@@ -175,8 +178,32 @@ class _State:
                                   particles=tuple(np.flatnonzero(bad)[:10]))
 
 
+class InitialState:
+    """A given initial state instead of the scene's standard one.
+
+    positions (N, 2), velocities (N, 2) and omega (N,) (both default to rest).
+    For restarts and for tests that need a prescribed collision.
+    """
+
+    def __init__(self, positions, velocities=None, omega=None):
+        self.positions = np.array(positions, dtype=float)
+        self.velocities = None if velocities is None else np.array(velocities, dtype=float)
+        self.omega = None if omega is None else np.array(omega, dtype=float)
+
+    def arrays(self, n: int):
+        x = self.positions.reshape(-1, 2).copy()
+        u = np.zeros((n, 2)) if self.velocities is None else self.velocities.reshape(-1, 2).copy()
+        w = np.zeros(n) if self.omega is None else self.omega.reshape(-1).copy()
+        if not (x.shape == (n, 2) and u.shape == (n, 2) and w.shape == (n,)):
+            raise ValueError(f"initial state must hold N={n} particles")
+        if not (np.isfinite(x).all() and np.isfinite(u).all() and np.isfinite(w).all()):
+            raise ValueError("initial state must be finite")
+        return x, u, w
+
+
 def simulate(scene: Scene, *, progress: ProgressFn | None = None,
-             should_stop: StopFn | None = None) -> Result:
+             should_stop: StopFn | None = None,
+             initial: InitialState | None = None) -> Result:
     """Run a scene and return its sampled trajectory.
 
     progress(fraction, t) is called after every chunk; should_stop() is polled
@@ -187,7 +214,7 @@ def simulate(scene: Scene, *, progress: ProgressFn | None = None,
     if not isinstance(scene, Scene):
         scene = Scene.model_validate(scene)
     wall0 = time.perf_counter()
-    st = _State(scene)
+    st = _State(scene, initial)
     n = scene.n_particles
     dt = scene.time_step
     per_sample = scene.steps_per_sample

@@ -1,0 +1,44 @@
+"""Small builders shared by the engine tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from floclab.engine import integrate as ig
+from floclab.engine.neighbors import VerletList
+from floclab.engine.scene import Scene
+
+
+def pair_state(scene: Scene, x, u=None, w=None):
+    """Arrays for calling the kernel's pair_forces on a hand-made state."""
+    x = np.array(x, dtype=float)
+    n = len(x)
+    u = np.zeros((n, 2)) if u is None else np.array(u, dtype=float)
+    w = np.zeros(n) if w is None else np.array(w, dtype=float)
+    nl = VerletList(n)
+    nl.grow(scene.pair_capacity)
+    nl.rebuild(x, scene.Lx, scene.Ly, scene.list_cutoff)
+    cap = nl.nbr.shape[0]
+    return {
+        "x": x, "u": u, "w": w, "F": np.zeros((n, 2)), "T": np.zeros(n), "nl": nl,
+        "lub": (np.zeros(cap, np.int64), np.zeros(cap, np.int64), np.zeros((cap, 2)), np.zeros(cap)),
+        "prm": ig.parameter_array(scene),
+        "flags": (scene.contact, scene.contact and scene.friction, scene.lubrication,
+                  scene.uses_cohesion),
+        "info": np.zeros(ig.N_INFO, np.int64),
+        "stats": np.zeros(1),
+    }
+
+
+def eval_pair_forces(st) -> int:
+    nl = st["nl"]
+    return ig.pair_forces(st["x"], st["u"], st["w"], st["F"], st["T"], nl.start, nl.nbr,
+                          nl.shift, nl.spring, nl.uin, *st["lub"], st["prm"], *st["flags"],
+                          st["info"], st["stats"])
+
+
+def contact_only(**kw) -> Scene:
+    """Two particles, no drag to speak of (St huge), no lubrication or cohesion."""
+    base = dict(N=2, D=0.1, St=1e12, lubrication=False, cohesion=False, Co=0.0, t_end=0.05)
+    base.update(kw)
+    return Scene(**base)
