@@ -1,0 +1,240 @@
+"""Real worker processes on a real SQLite file: runs, failures, kill -9, dismissal, restarts.
+
+The tests register a small 'test-sleep' process in this module; the workers
+import the module by name (settings.plugins) so they know it too. Leases and
+heartbeats are short so that recovery takes seconds; every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+from pydantic import BaseModel
+
+from floclab.engine.errors import SimulationError
+from floclab.service import db
+from floclab.service.processes import JobStopped, Process, register
+from floclab.service.queue import JobStore
+from floclab.service.settings import Settings
+from floclab.service.workers import WorkerPool
+
+
+class SleepInputs(BaseModel):
+    seconds: float = 0.2
+    fail: str | None = None  # raise SimulationError with this reason
+    ignore_stop: bool = False  # a process that never polls should_stop
+    crash_attempts: int = 0  # the worker dies (os._exit) on the first n attempts
+    tag: str = ""
+
+
+def _sleep(inputs: dict, ctx) -> dict:
+    request = SleepInputs(**inputs)
+    log = Path(ctx.data_dir) / f"{ctx.job_id}.attempts"
+    with open(log, "a") as handle:
+        handle.write(f"{os.getpid()}\n")
+    attempt = len(log.read_text().split())
+    if attempt <= request.crash_attempts:
+        os._exit(3)
+    if request.fail:
+        raise SimulationError(request.fail, t=1.5, step=7, particles=(0, 1))
+    start = time.monotonic()
+    while (elapsed := time.monotonic() - start) < request.seconds:
+        if not request.ignore_stop and ctx.should_stop():
+            raise JobStopped(f"stopped after {elapsed:.2f} s")
+        ctx.progress(elapsed / request.seconds, f"slept {elapsed:.1f} s")
+        time.sleep(0.02)
+    return {"slept": request.seconds, "pid": os.getpid(), "attempt": attempt}
+
+
+register(Process(
+    id="test-sleep",
+    title="Sleep (tests only)",
+    description="Sleeps, reports progress, polls should_stop.",
+    version="0",
+    inputs_ref=f"{__name__}:SleepInputs",
+    execute=_sleep,
+))
+
+
+def wait_for(predicate, timeout: float = 30.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def make_settings(tmp_path, **overrides) -> Settings:
+    values = dict(
+        data_dir=tmp_path,
+        workers=1,
+        lease_seconds=1.5,
+        heartbeat_seconds=0.2,
+        supervisor_seconds=0.2,
+        poll_seconds=0.05,
+        dismiss_grace_seconds=1.0,
+        max_attempts=3,
+        plugins=[__name__],
+    )
+    values.update(overrides)
+    return Settings(**values)
+
+
+@pytest.fixture()
+def service(tmp_path):
+    """Start pools on one database; everything started is stopped at the end."""
+    pools: list[WorkerPool] = []
+    settings = make_settings(tmp_path)
+    db.migrate(settings.database_url)
+    store = JobStore.from_settings(settings)
+
+    def start(**overrides) -> WorkerPool:
+        pool = WorkerPool(make_settings(tmp_path, **overrides), store).start()
+        pools.append(pool)
+        return pool
+
+    start.store = store
+    start.settings = settings
+    yield start
+    for pool in pools:
+        pool.stop(timeout=5)
+    store.close()
+
+
+def finished(store, job_id):
+    job = store.get(job_id)
+    return job if job.terminal else None
+
+
+def running_on(pool, job_id):
+    return pool.worker_of(job_id)
+
+
+def test_jobs_run_on_worker_processes(service):
+    pool = service(workers=2)
+    store = service.store
+    ids = [store.submit("test-sleep", {"seconds": 0.3, "tag": str(i)})[0].id for i in range(4)]
+    pool.notify()
+    jobs = [wait_for(lambda i=i: finished(store, i), 60, "jobs to finish") for i in ids]
+    assert [j.status for j in jobs] == ["successful"] * 4
+    assert all(j.attempts == 1 and j.progress == 100 for j in jobs)  # each claimed once
+    assert {j.outputs["pid"] for j in jobs} <= set(pool.pids)
+    assert all(w["alive"] and w["job_id"] is None for w in pool.workers())
+
+
+def test_simulation_failure_ends_the_job_with_the_engine_message(service):
+    service()
+    store = service.store
+    job, _ = store.submit("test-sleep", {"fail": "NaN in velocities"})
+    done = wait_for(lambda: finished(store, job.id), 30, "the job to fail")
+    assert done.status == "failed" and done.attempts == 1  # not retried
+    assert done.message == "simulation failed: NaN in velocities at t=1.5 (step 7, particles [0, 1])"
+
+
+def test_simulate_and_sweep_processes(service, tmp_path):
+    from floclab.engine.h5md import read_result
+
+    service(workers=2)
+    store = service.store
+    sim, _ = store.submit("simulate", {"N": 8, "t_end": 2.0, "Co": 1e-3})
+    sweep, _ = store.submit("sweep", {"base": {"N": 6, "t_end": 1.0}, "grid": {"Co": [1e-3, 2e-3]}})
+    sim_done = wait_for(lambda: finished(store, sim.id), 120, "the simulation")
+    assert sim_done.status == "successful", sim_done.message
+    path = tmp_path / sim_done.outputs["trajectory"]
+    result = read_result(path)
+    assert result.n_particles == 8 and result.n_frames == sim_done.outputs["n_frames"] == 5
+    assert "n_f" in sim_done.outputs["summary"]
+    assert not [p for p in path.parent.iterdir() if p.name.endswith(".tmp")]
+
+    parent = wait_for(lambda: finished(store, sweep.id), 120, "the sweep")
+    assert parent.status == "successful", parent.message
+    children = store.children(sweep.id)
+    assert [c.inputs["Co"] for c in children] == [1e-3, 2e-3]
+    assert all(c.status == "successful" and c.parent_id == sweep.id for c in children)
+    assert [r["job_id"] for r in parent.outputs["runs"]] == [c.id for c in children]
+    assert parent.outputs["n_runs"] == 2 and parent.progress == 100
+
+
+def test_kill_9_mid_job_runs_it_again(service):
+    pool = service()
+    store = service.store
+    job, _ = store.submit("test-sleep", {"seconds": 3.0})
+    wait_for(lambda: (store.get(job.id).progress > 10) and running_on(pool, job.id), 30,
+             "the job to be running")
+    victim = running_on(pool, job.id)["pid"]
+    os.kill(victim, signal.SIGKILL)
+    done = wait_for(lambda: finished(store, job.id), 60, "the re-run")
+    assert done.status == "successful"
+    # the heartbeat kept the 3 s job alive with a 1.5 s lease: exactly one re-run
+    assert done.attempts == 2 and done.outputs["attempt"] == 2
+    assert done.outputs["pid"] != victim
+    assert pool.workers()[0]["restarts"] == 1 and victim not in pool.pids
+
+
+def test_worker_dying_every_time_fails_after_max_attempts(service):
+    service(max_attempts=2)
+    store = service.store
+    job, _ = store.submit("test-sleep", {"crash_attempts": 99}, max_attempts=2)
+    done = wait_for(lambda: finished(store, job.id), 60, "the job to fail")
+    assert done.status == "failed" and done.attempts == 2
+    assert "after 2 attempts" in done.message and "stopped renewing its lease" in done.message
+
+
+def test_dismiss_running_job_stops_it_and_the_worker_takes_the_next(service):
+    pool = service()
+    store = service.store
+    long, _ = store.submit("test-sleep", {"seconds": 60})
+    short, _ = store.submit("test-sleep", {"seconds": 0.1})
+    wait_for(lambda: running_on(pool, long.id), 30, "the long job to start")
+    pid = pool.pids[0]
+    t0 = time.monotonic()
+    assert store.dismiss(long.id).status == "dismissed"
+    wait_for(lambda: running_on(pool, long.id) is None, 5, "the worker to stop the job")
+    assert time.monotonic() - t0 < 2  # cooperative: at the next heartbeat
+    done = wait_for(lambda: finished(store, short.id), 30, "the next job")
+    assert done.status == "successful" and done.outputs["pid"] == pid  # same worker, not killed
+    stopped = store.get(long.id)
+    assert stopped.status == "dismissed" and stopped.outputs is None
+    assert pool.workers()[0]["restarts"] == 0
+
+
+def test_dismissed_job_that_ignores_stop_is_killed_after_grace(service):
+    pool = service(dismiss_grace_seconds=0.5)
+    store = service.store
+    stubborn, _ = store.submit("test-sleep", {"seconds": 60, "ignore_stop": True})
+    after, _ = store.submit("test-sleep", {"seconds": 0.1})
+    wait_for(lambda: running_on(pool, stubborn.id), 30, "the stubborn job to start")
+    pid = pool.pids[0]
+    store.dismiss(stubborn.id)
+    done = wait_for(lambda: finished(store, after.id), 30, "the next job")
+    assert done.status == "successful" and done.outputs["pid"] != pid
+    assert pool.workers()[0]["restarts"] == 1
+    assert store.get(stubborn.id).status == "dismissed"
+
+
+def test_restart_runs_queued_released_and_orphaned_jobs(service):
+    store = service.store
+    # a job "running" on a worker of a previous service instance that died
+    orphan, _ = store.submit("test-sleep", {"seconds": 0.1, "tag": "orphan"})
+    assert store.claim("ghost-of-last-run", lease_seconds=0.5).id == orphan.id
+
+    first = service()
+    running, _ = store.submit("test-sleep", {"seconds": 2.0, "tag": "running"})
+    wait_for(lambda: running_on(first, running.id), 30, "a job to start")
+    queued = [store.submit("test-sleep", {"seconds": 0.1, "tag": str(i)})[0] for i in range(3)]
+    first.stop(timeout=10)  # the service stops: the running job goes back to the queue
+    back = store.get(running.id)
+    assert back.status == "accepted" and back.attempts <= 1
+    assert all(store.get(j.id).status in ("accepted", "successful") for j in queued)
+
+    service(workers=2)  # the service starts again
+    ids = [orphan.id, running.id] + [j.id for j in queued]
+    jobs = [wait_for(lambda i=i: finished(store, i), 60, "all jobs") for i in ids]
+    assert [j.status for j in jobs] == ["successful"] * len(ids)
+    assert jobs[0].attempts == 2  # the orphan's first attempt was counted
