@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import uuid
 from pathlib import Path
 from typing import Any, Callable
 
@@ -54,7 +55,7 @@ class JobContext:
     between engine chunks.
     """
 
-    job_id: str
+    job_id: str | None  # None for an inline (synchronous) run without a job
     data_dir: Path
     store: Any  # floclab.service.queue.JobStore
     worker_id: str = "inline"
@@ -208,15 +209,22 @@ def _simulate(inputs: dict, ctx: JobContext) -> dict:
 
 
 def _summary(result) -> dict:
+    """analysis.summarize of the run; a run too short to fit keeps its bare N_f(t).
+
+    The trajectory of such a run is still valid, so the job succeeds and the
+    summary says why there is no fit.
+    """
+    from floclab.engine.analysis import summarize
+
     try:
-        from floclab.engine.analysis import summarize
-    except ImportError:  # analysis not written yet: the bare observables
+        return summarize(result)
+    except ValueError as exc:
         return {
             "t": [float(x) for x in result.t],
             "n_f": [int(x) for x in result.n_f],
-            "note": "floclab.engine.analysis unavailable: no fits",
+            "n_particles": result.n_particles,
+            "error": f"no fit: {exc}",
         }
-    return summarize(result)
 
 
 # -------------------------------------------------------------------- sweep
@@ -287,12 +295,18 @@ def _fit_law(inputs: dict, ctx: JobContext) -> dict:
 
     request = FitLawRequest.model_validate(inputs)
     runs = gather_runs(ctx.store, request.job_ids)
-    ctx.progress(0.1, f"fitting {len(runs)} runs")
-    fitted = laws.refit_law(runs, **request.options)
-    body = _dump(fitted)
-    name = request.name or f"refit of {len(runs)} runs"
-    law = ctx.store.add_law(name, body, source_job_id=ctx.job_id)
-    return {"law_id": law["id"], "name": name, "n_runs": len(runs), "law": body}
+    records = [run["summary"]["record"] for run in runs if "record" in run["summary"]]
+    skipped = [run["job_id"] for run in runs if "record" not in run["summary"]]
+    if not records:
+        raise ValueError("cannot fit the law: none of the runs has a fitted N_f(t) record")
+    ctx.progress(0.1, f"fitting {len(records)} runs")
+    name = request.name or f"refit of {len(records)} runs"
+    law_id = str(uuid.uuid4())
+    options = {"description": name, **request.options, "law_id": law_id}
+    body = _dump(laws.refit_law(records, **options))
+    law = ctx.store.add_law(name, body, source_job_id=ctx.job_id, law_id=law_id)
+    return {"law_id": law["id"], "name": name, "n_runs": len(records),
+            "skipped_runs": skipped, "law": body}
 
 
 # ---------------------------------------------------------------- calibrate
@@ -308,12 +322,19 @@ def _predict(inputs: dict, ctx: JobContext) -> dict:
     from floclab.engine import laws
 
     request = laws.PredictRequest.model_validate(inputs)
-    return _dump(laws.predict(request))
+    law = None
+    if request.law != "paper" and ctx.store is not None:
+        stored = ctx.store.get_law(request.law)
+        if stored is None:
+            known = ", ".join(item["id"] for item in ctx.store.list_laws()) or "none"
+            raise ValueError(f"law: no law with id {request.law!r}; known laws: {known}")
+        law = laws.FittedLaw.model_validate(stored["body"])
+    return _dump(laws.predict(request, law=law))
 
 
 def execute_inline(process_id: str, inputs: dict, *, data_dir: Path, store=None) -> dict:
     """Run a (sync) process in the calling thread, without a job (e.g. predict)."""
-    ctx = JobContext(job_id="inline", data_dir=Path(data_dir), store=store)
+    ctx = JobContext(job_id=None, data_dir=Path(data_dir), store=store)
     return get_process(process_id).execute(inputs, ctx)
 
 
