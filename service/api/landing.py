@@ -19,6 +19,7 @@ from .models import (
     LandingPage,
     Link,
     WorkersHealth,
+    WorkerState,
 )
 
 router = APIRouter(tags=["service"])
@@ -60,12 +61,16 @@ def health(settings: SettingsDep, store: StoreDep, executor: ExecutorDep):
         db_ok = True
     except Exception:  # noqa: BLE001 - any failure means the database is not usable
         db_ok = False
-    pids = [w["pid"] for w in executor.info().get("workers", []) if w.get("alive")]
+    workers = [
+        WorkerState(pid=w.get("pid"), alive=bool(w.get("alive")), jobID=w.get("job_id"), restarts=w.get("restarts", 0))
+        for w in executor.info().get("workers", [])
+    ]
+    pids = [w.pid for w in workers if w.alive and w.pid]
     healthy = db_ok and (settings.workers == 0 or len(pids) > 0)
     body = Health(
         status="ok" if healthy else "degraded",
         db="ok" if db_ok else "error",
-        workers=WorkersHealth(configured=settings.workers, alive=len(pids), pids=pids),
+        workers=WorkersHealth(configured=settings.workers, alive=len(pids), pids=pids, processes=workers),
         version=__version__,
     )
     return JSONResponse(body.model_dump(mode="json"), status_code=200 if healthy else 503)

@@ -120,10 +120,18 @@ class JobList(BaseModel):
     numberReturned: int
 
 
+class WorkerState(BaseModel):
+    pid: int | None
+    alive: bool
+    jobID: str | None = Field(None, description="the job it runs now")
+    restarts: int = 0
+
+
 class WorkersHealth(BaseModel):
     configured: int
     alive: int
-    pids: list[int]
+    pids: list[int] = Field(description="pids of the live workers")
+    processes: list[WorkerState] = []
 
 
 class Health(BaseModel):

@@ -107,7 +107,7 @@ def test_conformance_declares_core_and_job_list(client):
 def test_health_reports_db_and_workers(client):
     body = client.get("/health").json()
     assert body["status"] == "ok" and body["db"] == "ok"
-    assert body["workers"] == {"configured": 0, "alive": 0, "pids": []}
+    assert body["workers"] == {"configured": 0, "alive": 0, "pids": [], "processes": []}
 
 
 # ---------------------------------------------------------------- processes

@@ -1,0 +1,263 @@
+"""End to end: a real uvicorn server with two real worker processes, over HTTP.
+
+The server is started as a subprocess (``python -m floclab.service.cli serve``)
+on a free loopback port with its data folder in a temporary directory and
+shared by the tests of this module, in order: a simulation followed to the
+end and its trajectory read with h5py, a sweep, fit-law on it, predict with
+the refitted law, calibration on the shared laboratory series, dismissal of
+running jobs, a worker killed with SIGKILL in the middle of a job, and a
+restart with jobs queued. Every wait is bounded.
+
+Scenes are small (N <= 20, t_end <= 5); the jobs that must still be running
+when the test acts on them get many sub-steps per contact instead
+(``substeps``), which makes them slow without making them big. A fresh
+worker may need 30-60 s to compile the engine (numba's on-disk cache makes
+later runs fast), hence the generous first timeout.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from floclab.service.client import ApiError, Client
+
+pytestmark = pytest.mark.slow
+
+LAB_SERIES = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "strom_lab_PS2_d50.csv"
+SCENE = {"N": 12, "t_end": 4.0, "seed": 1}
+#: ~10 M steps of 20 particles: runs for seconds, long enough to act on it mid-run
+SLOW_SCENE = {"N": 20, "t_end": 5.0, "substeps": 8000, "seed": 2}
+FIRST_JOB_TIMEOUT = 240
+JOB_TIMEOUT = 120
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """A ``floclab serve`` subprocess on 127.0.0.1 (the test started it; it stops it by pid)."""
+
+    def __init__(self, data_dir: Path, log: Path, workers: int = 2):
+        self.data_dir, self.log, self.workers = data_dir, log, workers
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.proc: subprocess.Popen | None = None
+
+    def start(self, timeout: float = 90) -> "Server":
+        env = {
+            **os.environ,
+            "FLOCLAB_HEARTBEAT_SECONDS": "0.5",
+            "FLOCLAB_LEASE_SECONDS": "5",
+            "FLOCLAB_SUPERVISOR_SECONDS": "0.25",
+            "FLOCLAB_DISMISS_GRACE_SECONDS": "5",
+            "FLOCLAB_MAX_STEPS": "20000000",
+        }
+        env.pop("FLOCLAB_API_TOKEN", None)
+        cmd = [sys.executable, "-m", "floclab.service.cli", "serve", "--host", "127.0.0.1",
+               "--port", str(self.port), "--workers", str(self.workers), "--data-dir", str(self.data_dir),
+               "--log-level", "warning"]
+        with self.log.open("ab") as out:
+            self.proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
+        deadline = time.monotonic() + timeout
+        with Client(self.url, timeout=5) as client:
+            while True:
+                if self.proc.poll() is not None:
+                    raise RuntimeError(f"the server exited with {self.proc.returncode}:\n{self.log.read_text()}")
+                try:
+                    if client.health()["workers"]["alive"] == self.workers:
+                        return self
+                except Exception:  # not listening yet
+                    pass
+                if time.monotonic() > deadline:
+                    raise TimeoutError(f"the server did not come up in {timeout} s:\n{self.log.read_text()}")
+                time.sleep(0.2)
+
+    def stop(self, timeout: float = 30) -> None:
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(10)
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    root = tmp_path_factory.mktemp("e2e")
+    srv = Server(root / "data", root / "server.log").start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture
+def client(server):
+    with Client(server.url, timeout=30) as c:
+        yield c
+
+
+def wait_status(client, job_id, statuses, timeout=JOB_TIMEOUT, poll=0.1):
+    return client.wait(job_id, timeout=timeout, poll=poll, until=tuple(statuses))
+
+
+def wait_running_with_progress(client, job_id, timeout=FIRST_JOB_TIMEOUT):
+    """Until the job is running and has reported progress (the engine is mid-run)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        info = client.job(job_id)
+        assert info["status"] in ("accepted", "running"), info
+        if info["status"] == "running" and info["progress"] > 0:
+            return info
+        assert time.monotonic() < deadline, f"job {job_id} not running after {timeout} s: {info}"
+        time.sleep(0.1)
+
+
+def worker_of(client, job_id) -> dict | None:
+    return next((w for w in client.health()["workers"]["processes"] if w["jobID"] == job_id), None)
+
+
+# --------------------------------------------------------------------------
+def test_simulation_followed_to_success_and_its_trajectory(client, tmp_path):
+    h5py = pytest.importorskip("h5py")
+    job = client.submit("simulate", SCENE)["jobID"]
+    events = list(client.events(job, timeout=FIRST_JOB_TIMEOUT))
+    statuses = [data["status"] for name, data in events if name == "status"]
+    assert events[-1] == ("end", {"jobID": job, "status": "successful"}), events[-3:]
+    assert statuses[-1] == "successful"
+    progress = [data["progress"] for name, data in events if name == "status"]
+    assert progress == sorted(progress) and progress[-1] == 100
+
+    info = client.job(job)
+    assert info["started"] >= info["created"] and info["finished"] >= info["started"]
+    results = client.results(job)
+    assert results["n_particles"] == 12 and results["summary"]["n_f"][0] == 12
+
+    path = client.download_trajectory(job, tmp_path / "run.h5")
+    with h5py.File(path, "r") as f:
+        position = f["particles/trajectory/position/value"][()]
+        assert position.shape == (results["n_frames"], 12, 3)
+        assert (position[..., 2] == 0).all()
+        assert 0 <= position[..., :2].min() and position[..., :2].max() < 2.0
+        assert list(f["particles/trajectory/box/edges/value"][0]) == [2.0, 2.0, 1.0]
+        assert list(f["observables/n_f/value"][()]) == results["summary"]["n_f"]
+        assert f["particles/trajectory/floc_label/value"].shape == (results["n_frames"], 12)
+    for name in ("nf", "sizes"):
+        r = client.http.get(f"/jobs/{job}/plots/{name}.png")
+        assert r.status_code == 200 and r.content.startswith(b"\x89PNG")
+
+
+def test_sweep_then_fit_law_then_predict_with_it(client):
+    sweep = {"base": {"N": 16, "t_end": 5.0}, "grid": {"Co": [5e-4, 2e-3, 8e-3], "St": [0.05, 0.5]}}
+    parent = client.submit("sweep", sweep)["jobID"]
+    done = wait_status(client, parent, ["successful", "failed"], timeout=FIRST_JOB_TIMEOUT)
+    assert done["status"] == "successful", done
+    runs = client.jobs(parent=parent, limit=50)
+    assert runs["numberMatched"] == 6
+    assert all(run["status"] == "successful" and run["parentID"] == parent for run in runs["jobs"])
+
+    fit = client.submit("fit-law", {"job_ids": [parent], "name": "e2e refit"})["jobID"]
+    info = wait_status(client, fit, ["successful", "failed"])
+    assert info["status"] == "successful", info
+    law_id = client.results(fit)["law_id"]
+    laws = {law["id"]: law for law in client.laws()["laws"]}
+    assert {"paper", law_id} <= set(laws)
+    assert laws[law_id]["sourceJobID"] == fit
+    assert client.law(law_id)["law"]["n_records"] == 6
+
+    predict = {"dimensionless": {"St": 0.1, "Co": 1e-3, "D": 0.1, "phi": 0.06, "rho_s": 1.0}, "n_t": 5}
+    paper = client.run_sync("predict", predict)
+    assert paper["law"] == "paper" and len(paper["Nbar"]) == 5
+    refit = client.run_sync("predict", {**predict, "law": law_id})
+    assert refit["law"] == law_id and refit["N_max"] != paper["N_max"]
+
+
+def test_calibrate_on_the_shared_laboratory_series(client):
+    with LAB_SERIES.open() as f:
+        rows = list(csv.DictReader(f))
+    inputs = {
+        "model": "winterwerp",
+        "t": [60 * float(r["Time_min"]) for r in rows],
+        "D": [float(r["D50_micron"]) for r in rows],
+        "G": 35.0, "c": 0.05, "D_p": 7e-6, "rho_p": 2500.0, "n_f": 2.5, "t0": 60.0, "D0": 20.0,
+    }
+    job = client.submit("calibrate", inputs)["jobID"]
+    info = wait_status(client, job, ["successful", "failed"])
+    assert info["status"] == "successful", info
+    results = client.results(job)
+    assert results["model"] == "winterwerp" and results["success"]
+    assert results["n_points"] >= len(rows) - 1  # the start point t0 may be left out
+    assert len(results["coefficients"]) == 2  # k_A', k_B'
+    assert abs(results["late_time"]["rel_error"]) < 0.05  # the late-time D50 within 5 %
+
+
+def test_dismissed_running_job_stops_and_its_worker_takes_the_next(client):
+    slow = [client.submit("simulate", {**SLOW_SCENE, "seed": s})["jobID"] for s in (10, 11)]
+    for job in slow:
+        wait_running_with_progress(client, job)
+    pids = {worker_of(client, job)["pid"] for job in slow}
+    assert len(pids) == 2
+    waiting = client.submit("simulate", SCENE | {"seed": 12})["jobID"]
+    time.sleep(0.5)
+    assert client.job(waiting)["status"] == "accepted"  # both workers busy
+
+    freed = worker_of(client, slow[0])["pid"]
+    assert client.dismiss(slow[0])["status"] == "dismissed"
+    done = wait_status(client, waiting, ["successful", "failed"], timeout=60)
+    assert done["status"] == "successful"
+    assert client.job(slow[1])["status"] == "running"  # the other worker was not disturbed
+    assert client.job(slow[0])["status"] == "dismissed"
+    health = client.health()["workers"]
+    assert freed in health["pids"]  # it stopped cooperatively; it was not killed
+
+    client.dismiss(slow[1])
+    deadline = time.monotonic() + 30
+    while any(w["jobID"] for w in client.health()["workers"]["processes"]):
+        assert time.monotonic() < deadline, client.health()
+        time.sleep(0.2)
+
+
+def test_worker_killed_mid_job_the_job_runs_again_and_succeeds(client):
+    job = client.submit("simulate", {**SLOW_SCENE, "substeps": 4000, "seed": 20})["jobID"]
+    wait_running_with_progress(client, job)
+    victim = worker_of(client, job)["pid"]
+    os.kill(victim, signal.SIGKILL)
+
+    final = wait_status(client, job, ["successful", "failed"], timeout=JOB_TIMEOUT)
+    assert final["status"] == "successful", final
+    assert final["attempts"] == 2
+    health = client.health()["workers"]
+    assert health["alive"] == 2 and victim not in health["pids"]
+
+
+def test_restart_with_jobs_queued_they_all_finish(server):
+    with Client(server.url) as client:
+        jobs = [client.submit("simulate", {**SCENE, "seed": 30 + i})["jobID"] for i in range(4)]
+        jobs.append(client.submit("simulate", {**SLOW_SCENE, "substeps": 2000, "seed": 40})["jobID"])
+    server.stop()
+    server.start()
+    with Client(server.url) as client:
+        for job in jobs:
+            final = wait_status(client, job, ["successful", "failed", "dismissed"], timeout=FIRST_JOB_TIMEOUT)
+            assert final["status"] == "successful", final
+
+
+def test_bad_inputs_over_http(client):
+    with pytest.raises(ApiError) as err:
+        client.submit("simulate", {"N": 12, "D": 0})
+    assert err.value.status == 422 and err.value.problem["errors"][0]["field"] == "inputs.D"
+    with pytest.raises(ApiError) as err:
+        client.job("nope")
+    assert err.value.status == 404
