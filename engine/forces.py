@@ -83,3 +83,17 @@ def cohesion(zeta, lam, Co):
     """Cohesive force on i along +n (attractive): 4 Co (zeta/lam)(1 - zeta/lam)."""
     s = zeta / lam
     return 4.0 * Co * s * (1.0 - s)
+
+
+# Cohesion in contact. SPEC 5 lists cohesion for zeta_min < zeta <= lambda
+# only. Taken literally, the attraction (0.116 Co at zeta_min) vanishes the
+# moment a contact starts while the Hertz force starts from zero: a pair that
+# cohesion has pulled together then sits on a force discontinuity (pulled in
+# outside, nothing pushing back inside) and chatters in and out of contact at
+# a rate set by dt, every re-entry starting a fresh contact whose u_in and
+# tangential spring, which the model keeps for a contact's life, are reset.
+# Friction could then never hold a floc together. Van der Waals attraction
+# does not switch off at contact, so floclab holds the cohesive force at its
+# zeta_min value for zeta <= zeta_min (the kernel adds cohesion(zeta_min,...)):
+# the force is continuous and a resting contact is a smooth Hertz/cohesion
+# balance.

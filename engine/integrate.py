@@ -139,6 +139,7 @@ def pair_forces(x, u, w, F, T, start, nbr, shift, spring, uin,
         reach = h
     if do_coh and lam > reach:
         reach = lam
+    coh_contact = cohesion(zeta_min, lam, Co)
     r_int = D + reach
     r_int2 = r_int * r_int
     max_delta = stats[0]
@@ -202,7 +203,11 @@ def pair_forces(x, u, w, F, T, start, nbr, shift, spring, uin,
                         ftc, spr = tangential_spring(spr, gct, k_t, d_t, mu_f * abs(fnc))
                         spring[k] = spr
                         ft += ftc
-                # lubrication and cohesion act for zeta_min < zeta only (SPEC 5)
+                # Cohesion is held at its zeta_min value in contact (a
+                # deliberate extension of SPEC 5, see forces.cohesion_in_contact);
+                # lubrication acts for zeta > zeta_min only, as in the SPEC.
+                if do_coh:
+                    fn += coh_contact
             else:
                 if uin[k] != 0.0:
                     uin[k] = 0.0

@@ -82,6 +82,10 @@ def force_components(i, x, u, w, uf, start, nbr, shift, spring, uin, prm,
                             ft = math.copysign(lim, ft)
                     out[4, 0] += sign * (-fnc * nx - ft * ny)
                     out[4, 1] += sign * (-fnc * ny + ft * nx)
+                if do_coh:
+                    fc = cohesion(prm[ig.P_ZETA_MIN], prm[ig.P_LAM], prm[ig.P_CO])
+                    out[3, 0] += sign * fc * nx
+                    out[3, 1] += sign * fc * ny
             else:
                 if do_lub and zeta <= prm[ig.P_LUB]:
                     fn = lubrication_normal(zeta, gn, m, D, St)

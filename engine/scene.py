@@ -10,8 +10,12 @@ reason in the message (pydantic's ValidationError lists ``loc`` and ``msg``).
 
 Decisions the SPEC leaves open are made and documented here:
 
-* ``T_c`` (contact duration) defaults to 4e-3 and ``dt = T_c / substeps`` with
-  ``substeps = 20``; see docs in README "Numerics" for the convergence study.
+* ``T_c`` (contact duration) defaults to 0.04 D (4e-3 for the paper's
+  D = 0.1) and ``dt = T_c / substeps`` with ``substeps = 20``. Why scale with
+  D: an impact at relative speed v peaks at overlap ~0.34 v T_c (Hertz with
+  the Ray et al. stiffness), so T_c = 0.04 D keeps it near 1.4 % of D at
+  v = 1, whatever D. The observables' convergence in T_c is in the README
+  ("Numerics") and `floclab study tc`.
 * The approach speed ``u_in`` that sets the Hertz stiffness has a floor
   (``u_in_floor``, default: the speed a pair gains when cohesion pulls it
   across its whole range, sqrt(4 Co lambda / (3 m_e)), and never below 1e-3):
@@ -39,6 +43,9 @@ C_RAY = 0.744
 ZETA_MIN_OVER_D = 0.0015
 LUB_RANGE_OVER_D = 0.1  # h
 COH_RANGE_OVER_D = 0.05  # lambda = h / 2
+
+#: default contact duration, as a fraction of D
+TC_OVER_D = 0.04
 
 FRICTION = 0.15
 RESTITUTION = 0.97
@@ -81,7 +88,9 @@ class Scene(BaseModel):
     )
 
     # numerics
-    T_c: float = Field(4e-3, gt=0, description="contact duration")
+    T_c: float | None = Field(
+        None, gt=0, description="contact duration (default TC_OVER_D * D = 0.04 D)"
+    )
     substeps: int = Field(20, ge=4, le=10_000, description="time steps per T_c")
     dt: float | None = Field(None, gt=0, description="time step (default T_c/substeps)")
     output_interval: float | None = Field(
@@ -134,8 +143,10 @@ class Scene(BaseModel):
                 f"skin={self.skin}: the neighbour-list cutoff D(1.1 + skin) = "
                 f"{self.list_cutoff:.3g} must stay below half the box side"
             )
-        if self.time_step > self.T_c / 4:
-            raise ValueError(f"dt={self.time_step} must resolve T_c={self.T_c} in >= 4 steps")
+        if self.time_step > self.contact_time / 4:
+            raise ValueError(
+                f"dt={self.time_step} must resolve T_c={self.contact_time} in >= 4 steps"
+            )
         if self.sample_interval < self.time_step:
             raise ValueError("output_interval must be at least one time step")
         limit = self.explicit_stability_limit
@@ -188,8 +199,13 @@ class Scene(BaseModel):
         return COH_RANGE_OVER_D * self.D
 
     @property
+    def contact_time(self) -> float:
+        """T_c: the given one, or the default TC_OVER_D * D."""
+        return self.T_c if self.T_c is not None else TC_OVER_D * self.D
+
+    @property
     def time_step(self) -> float:
-        return self.dt if self.dt is not None else self.T_c / self.substeps
+        return self.dt if self.dt is not None else self.contact_time / self.substeps
 
     @property
     def sample_interval(self) -> float:
@@ -261,10 +277,11 @@ class Scene(BaseModel):
         eta = math.log(RESTITUTION) ** 2
         a2t2 = A_COEF**2 * TAU0**2
         lam = (-C_RAY * eta / 2 + math.sqrt(C_RAY**2 * eta**2 / 4 + a2t2 * eta)) / a2t2
-        tstar = self.T_c / TAU0 * math.sqrt(1 - A_RAY * lam - B_RAY * lam**2)
+        T_c = self.contact_time
+        tstar = T_c / TAU0 * math.sqrt(1 - A_RAY * lam - B_RAY * lam**2)
         d_n = 2 * lam * m_e / tstar
         kn_coef = m_e / math.sqrt(tstar**5)
-        k_t = 2.0 / 7.0 * m_e * (math.pi / self.T_c) ** 2
+        k_t = 2.0 / 7.0 * m_e * (math.pi / T_c) ** 2
         xi = -math.log(RESTITUTION) / math.sqrt(math.pi**2 + math.log(RESTITUTION) ** 2)
         d_t = 2 * xi * math.sqrt(2.0 / 7.0 * m_e * k_t)
         return {"kn_coef": kn_coef, "d_n": d_n, "k_t": k_t, "d_t": d_t, "tstar": tstar}
@@ -286,6 +303,7 @@ class Scene(BaseModel):
             "zeta_min": self.zeta_min,
             "lub_range": self.lub_range,
             "coh_range": self.coh_range,
+            "T_c": self.contact_time,
             "dt": self.time_step,
             "n_steps": self.n_steps,
             "sample_interval": self.steps_per_sample * self.time_step,

@@ -15,7 +15,7 @@ def _collide(scene, v_normal, v_tangential=0.0, gap=0.003):
     """Two spheres approaching along x, aligned along x when they touch
     (a tangential velocity component along y is allowed)."""
     t_touch = gap / v_normal
-    scene = scene.model_copy(update={"t_end": t_touch + 3 * scene.T_c})
+    scene = scene.model_copy(update={"t_end": t_touch + 3 * scene.contact_time})
     scene = scene.model_copy(update={"output_interval": scene.time_step})
     D, zmin = scene.D, scene.zeta_min
     dy = v_tangential * t_touch
@@ -40,7 +40,7 @@ def test_head_on_collision_restitution_and_duration(v):
     g_after = res.velocities[-1, 0, 0] - res.velocities[-1, 1, 0]
     e = -g_after / v
     assert e == pytest.approx(0.97, rel=0.01)
-    assert duration == pytest.approx(scene.T_c, rel=0.05)
+    assert duration == pytest.approx(scene.contact_time, rel=0.05)
     # momentum of the pair is conserved through the collision
     p = res.velocities.sum(axis=1)
     assert np.abs(p).max() < 1e-12
