@@ -533,8 +533,11 @@ class JobStore:
         parent = s.get(Job, parent_id)
         if parent is None or parent.status != RUNNING or parent.worker_id is not None:
             return
-        kids = s.scalars(
-            select(Job).where(Job.parent_id == parent_id).order_by(Job.created, Job.id)
+        # only the columns needed: a large sweep's children carry big outputs
+        kids = s.execute(
+            select(Job.id, Job.status, Job.progress, Job.message)
+            .where(Job.parent_id == parent_id)
+            .order_by(Job.created, Job.id)
         ).all()
         now = utcnow()
         n = len(kids)
@@ -543,7 +546,8 @@ class JobStore:
             by_status[kid.status] += 1
         done = sum(by_status[st] for st in TERMINAL)
         parent.progress = (
-            100.0 if n == 0 else sum(100.0 if k.status in TERMINAL else k.progress for k in kids) / n
+            100.0 if n == 0
+            else sum(100.0 if k.status in TERMINAL else (k.progress or 0.0) for k in kids) / n
         )
         outputs = dict(parent.outputs or {})
         outputs["runs"] = [

@@ -165,6 +165,7 @@ def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -
             return shutdown.is_set() or stop_local.is_set()
 
     stopping = _Either()
+    _watch_parent(stop_local)
     try:
         while not stopping.is_set():
             try:
@@ -183,6 +184,24 @@ def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -
                 current.value = b""
     finally:
         store.close()
+
+
+def _watch_parent(stop: threading.Event, period: float = 0.5) -> None:
+    """Stop this worker when the service process dies (even by SIGKILL).
+
+    An orphaned worker would otherwise go on claiming jobs beside the
+    workers of the next service start. The running job is released, so it
+    runs again at once without counting an attempt.
+    """
+    parent = os.getppid()
+
+    def watch() -> None:
+        while not stop.wait(period):
+            if os.getppid() != parent:
+                log.warning("the service process %s is gone; worker stopping", parent)
+                stop.set()
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 # ================================================================ the pool

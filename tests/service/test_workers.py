@@ -238,3 +238,40 @@ def test_restart_runs_queued_released_and_orphaned_jobs(service):
     jobs = [wait_for(lambda i=i: finished(store, i), 60, "all jobs") for i in ids]
     assert [j.status for j in jobs] == ["successful"] * len(ids)
     assert jobs[0].attempts == 2  # the orphan's first attempt was counted
+
+
+def _run_service(settings_dict: dict) -> None:
+    """A stand-in service process: a worker pool and nothing else (killed by the test)."""
+    settings = Settings(**settings_dict)
+    pool = WorkerPool(settings).start()
+    while True:
+        time.sleep(1)
+    pool.stop()  # pragma: no cover
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return True
+    return "\nState:\tZ" in state  # a zombie nobody reaped is gone too
+
+
+def test_workers_stop_when_the_service_is_killed(service, tmp_path):
+    import multiprocessing as mp
+
+    store = service.store
+    job, _ = store.submit("test-sleep", {"seconds": 30})
+    helper = mp.get_context("spawn").Process(
+        target=_run_service, args=(make_settings(tmp_path).model_dump(mode="json"),))
+    helper.start()
+    try:
+        wait_for(lambda: store.get(job.id).status == "running", 30, "the job to start")
+        worker_pid = int((tmp_path / f"{job.id}.attempts").read_text().split()[0])
+        os.kill(helper.pid, signal.SIGKILL)
+        wait_for(lambda: _gone(worker_pid), 10, "the orphaned worker to exit")
+    finally:
+        helper.kill()
+        helper.join(timeout=5)
+    back = store.get(job.id)
+    assert back.status == "accepted" and back.attempts == 0  # released, not lost
