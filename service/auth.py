@@ -21,7 +21,7 @@ WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 _bearer = HTTPBearer(auto_error=False, description="FLOCLAB_API_TOKEN, required for writes when set")
 
 
-def guard_writes(
+async def guard_writes(
     request: Request, credentials: HTTPAuthorizationCredentials | None = Depends(_bearer)
 ) -> None:
     """Refuse a write without the configured token (401 problem)."""

@@ -82,12 +82,19 @@ def _follow(client, info: dict, args) -> int:
         _print(info)
         return 0
 
+    tty = sys.stderr.isatty()
+    last = None
+
     def show(update: dict) -> None:
-        print(f"\r{update['status']:>10} {update['progress']:3d} %  {update.get('message') or ''}"[:100],
-              end="", file=sys.stderr, flush=True)
+        nonlocal last
+        line = f"{update['status']:>10} {update['progress']:3d} %  {update.get('message') or ''}"[:79]
+        if line != last:  # on a terminal one line redrawn in place, else one line per change
+            print(f"\r{line:79}" if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
+            last = line
 
     final = client.wait(info["jobID"], timeout=args.timeout, on_update=show)
-    print(file=sys.stderr)
+    if tty:
+        print(file=sys.stderr)
     _print(final)
     return 0 if final["status"] == "successful" else 1
 

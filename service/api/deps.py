@@ -2,7 +2,9 @@
 
 A route states what it needs in its signature (``job: JobDep``) and gets it
 checked: an unknown process or job never reaches the route body, it is a
-404 problem raised here.
+404 problem raised here. The dependencies that do no I/O are ``async def``
+so that FastAPI runs them on the event loop instead of paying a thread
+hand-off for each (``get_job`` reads the database and stays in the pool).
 """
 
 from __future__ import annotations
@@ -18,15 +20,15 @@ from ..queue import JobRecord, JobStore
 from ..settings import Settings
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_store(request: Request) -> JobStore:
+async def get_store(request: Request) -> JobStore:
     return request.app.state.store
 
 
-def get_executor(request: Request) -> Executor:
+async def get_executor(request: Request) -> Executor:
     return request.app.state.executor
 
 
@@ -35,7 +37,7 @@ ExecutorDep = Annotated[Executor, Depends(get_executor)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
 
 
-def get_process(process_id: Annotated[str, Path(description="process identifier")]) -> Process:
+async def get_process(process_id: Annotated[str, Path(description="process identifier")]) -> Process:
     process = PROCESSES.get(process_id)
     if process is None or not process.available:
         raise problems.no_such_process(process_id, sorted(p.id for p in PROCESSES.values() if p.available))

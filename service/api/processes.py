@@ -14,7 +14,6 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Header, Response
-from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
@@ -159,6 +158,7 @@ def execute(
 def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any:
     """A synchronous execution: the process's outputs, or a 422 naming what is wrong."""
     try:
-        return jsonable_encoder(execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store))
+        # processes return JSON-safe dicts (see processes.py): no jsonable_encoder pass
+        return execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
     except ValueError as exc:  # raised by the law for inputs it cannot evaluate
         raise problems.invalid_input([{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]) from None
