@@ -30,8 +30,13 @@ class Executor(ABC):
     """Runs the jobs of a JobStore."""
 
     def __init__(self, settings: Settings, store: JobStore):
+        from .processes import load_plugins
+
         self.settings = settings
         self.store = store
+        # The service process must know the same processes as its workers
+        # (to list them and validate their inputs): load the plugins here too.
+        load_plugins(settings.plugins)
 
     @abstractmethod
     def start(self) -> "Executor":
