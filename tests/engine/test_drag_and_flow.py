@@ -83,3 +83,31 @@ def test_near_tracer_follows_its_streamline():
     c = res.positions[:, 0] - 0.5  # the cell centre is (0.5, 0.5)
     ang = np.unwrap(np.arctan2(c[:, 1], c[:, 0]))
     assert abs(ang[-1] - ang[0]) > 2 * math.pi
+
+
+def test_sincospi_matches_libm_to_a_few_ulp():
+    """The engine's own sin/cos of pi x against math.sin/cos on exactly
+    reduced arguments (|x| <= 1, where pi x rounds by at most 1 ulp), plus
+    the quadrant points and large unwrapped positions."""
+    from numba import njit
+
+    from floclab.engine.flow import sincospi
+
+    @njit
+    def evaluate(xs, out):
+        for i in range(xs.shape[0]):
+            out[i, 0], out[i, 1] = sincospi(xs[i])
+
+    rng = np.random.default_rng(5)
+    xs = np.concatenate([rng.uniform(-1, 1, 100_000), np.arange(-1, 1.001, 0.25)])
+    out = np.zeros((len(xs), 2))
+    evaluate(xs, out)
+    assert np.abs(out[:, 0] - np.sin(np.pi * xs)).max() < 1e-15
+    assert np.abs(out[:, 1] - np.cos(np.pi * xs)).max() < 1e-15
+    # periodicity: x + 6 gives the same values up to the rounding of x + 6
+    # itself (ulp(6) = 8.9e-16, times the slope pi)
+    shifted = np.zeros_like(out)
+    evaluate(xs + 6.0, shifted)
+    assert np.abs(shifted - out).max() < 3e-15
+    evaluate(np.array([0.5, 1.0, 1.5, -0.5]), out[:4])
+    assert np.allclose(out[:4], [[1, 0], [0, -1], [-1, 0], [-1, 0]], atol=1e-16)

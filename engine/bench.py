@@ -1,0 +1,106 @@
+"""`floclab bench engine`: particle-steps per second of the full model, one core.
+
+Every figure is the median of `--repeat` timed runs, measured after the
+kernels are compiled (or loaded from numba's on-disk cache); the compile /
+load time is reported on its own. Scenes (all terms on: contact with
+friction, lubrication, cohesion, drag, gravity where W > 0):
+
+* N = 50, D = 0.1 (the paper's case), t = 20;
+* N ~ 440: D = 0.04, phi = 0.09, t = 4;
+* N = 10 000, D = 0.01, t = 0.4;
+* one complete paper run: N = 50, D = 0.1, St = 0.1, Co = 5e-4, t_end = 200.
+
+The shorter runs start from the random initial state, where flocs have not
+formed yet: pair work grows as flocs form, so the complete paper run is the
+honest figure for N = 50.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+
+from .runner import simulate, warm_up
+from .scene import Scene
+
+CASES = {
+    "N=50 (D=0.1)": dict(N=50, D=0.1, St=0.1, Co=5e-4, t_end=20.0),
+    "N~440 (D=0.04, phi=0.09)": dict(D=0.04, phi=0.09, St=0.1, Co=5e-4, t_end=4.0),
+    "N=10000 (D=0.01)": dict(N=10_000, D=0.01, St=0.1, Co=5e-4, t_end=0.4),
+}
+PAPER_RUN = dict(N=50, D=0.1, St=0.1, Co=5e-4, t_end=200.0)
+
+
+def _time(scene: Scene) -> tuple[float, float, dict]:
+    t0 = time.perf_counter()
+    r = simulate(scene)
+    wall = time.perf_counter() - t0
+    return wall, scene.n_particles * r.stats["steps"] / wall, r.stats
+
+
+def run(repeat: int = 3, quick: bool = False) -> dict:
+    """Measure and return the figures (see module docstring)."""
+    compile_s = warm_up()
+    out: dict = {
+        "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(),
+                    "processor": platform.processor() or platform.machine()},
+        "compile_or_cache_load_seconds": compile_s,
+        "repeat": repeat,
+        "cases": {},
+    }
+    for name, kw in CASES.items():
+        if quick:
+            kw = {**kw, "t_end": kw["t_end"] / 10}
+        scene = Scene(**kw)
+        rates, walls = [], []
+        for _ in range(repeat):
+            wall, rate, stats = _time(scene)
+            rates.append(rate)
+            walls.append(wall)
+        out["cases"][name] = {
+            "N": scene.n_particles, "dt": scene.time_step, "steps": stats["steps"],
+            "median_particle_steps_per_second": statistics.median(rates),
+            "median_wall_seconds": statistics.median(walls),
+            "neighbor_rebuilds": stats["neighbor_rebuilds"],
+        }
+    paper = Scene(**({**PAPER_RUN, "t_end": 20.0} if quick else PAPER_RUN))
+    walls = []
+    for _ in range(repeat):
+        wall, rate, stats = _time(paper)
+        walls.append(wall)
+    out["paper_run"] = {"scene": paper.model_dump(exclude_none=True), "steps": stats["steps"],
+                        "median_wall_seconds": statistics.median(walls),
+                        "particle_steps_per_second": paper.n_particles * stats["steps"]
+                        / statistics.median(walls)}
+    return out
+
+
+def format_table(res: dict) -> str:
+    lines = [f"compile / cache load: {res['compile_or_cache_load_seconds']:.2f} s "
+             f"(excluded below); medians of {res['repeat']} runs, one core"]
+    lines.append(f"{'case':28s} {'N':>6s} {'steps':>8s} {'Mparticle-steps/s':>18s} {'wall s':>8s}")
+    for name, c in res["cases"].items():
+        lines.append(f"{name:28s} {c['N']:6d} {c['steps']:8d} "
+                     f"{c['median_particle_steps_per_second'] / 1e6:18.2f} "
+                     f"{c['median_wall_seconds']:8.3f}")
+    p = res["paper_run"]
+    lines.append(f"complete paper run (N=50, D=0.1, St=0.1, Co=5e-4, t_end="
+                 f"{p['scene']['t_end']:g}): {p['median_wall_seconds']:.2f} s wall, "
+                 f"{p['particle_steps_per_second'] / 1e6:.2f} M particle-steps/s")
+    return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--repeat", type=int, default=3, help="timed runs per case (median)")
+    parser.add_argument("--quick", action="store_true", help="runs 10x shorter (smoke test)")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+def main(args: argparse.Namespace) -> int:
+    res = run(repeat=args.repeat, quick=args.quick)
+    print(json.dumps(res, indent=2) if args.json else format_table(res))
+    return 0

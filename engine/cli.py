@@ -1,0 +1,152 @@
+"""Engine sub-commands of `floclab`: `run` (one scene, locally) and `study tc`.
+
+    floclab run SCENE.json --out RUN.h5 --summary SUMMARY.json
+
+SCENE.json is a Scene (see `floclab run --schema` or the README). A progress
+bar goes to stderr; Ctrl-C stops the run between chunks and still writes the
+frames done so far (marked completed = false), then exits with status 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+
+class ProgressBar:
+    """A one-line text progress bar on a stream, redrawn at most 10 times/s."""
+
+    def __init__(self, stream=sys.stderr, width: int = 30):
+        self.stream, self.width = stream, width
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+
+    def __call__(self, fraction: float, t: float) -> None:
+        now = time.perf_counter()
+        if now - self.last < 0.1 and fraction < 1.0:
+            return
+        self.last = now
+        filled = int(self.width * min(fraction, 1.0))
+        elapsed = now - self.t0
+        eta = elapsed * (1 - fraction) / fraction if fraction > 0 else float("nan")
+        self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] {100 * fraction:5.1f}%"
+                          f"  t={t:9.3f}  {elapsed:7.1f}s elapsed, ~{eta:6.1f}s left ")
+        self.stream.flush()
+
+    def close(self) -> None:
+        self.stream.write("\n")
+        self.stream.flush()
+
+
+def _load_scene(path: str):
+    from .scene import Scene
+
+    text = sys.stdin.read() if path == "-" else Path(path).read_text()
+    return Scene.model_validate_json(text)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from .errors import SimulationError
+    from .runner import simulate
+
+    if args.schema:
+        from .scene import Scene
+
+        print(json.dumps(Scene.model_json_schema(), indent=2))
+        return 0
+    if not args.scene:
+        print("floclab run: give SCENE.json (or --schema)", file=sys.stderr)
+        return 2
+    try:
+        scene = _load_scene(args.scene)
+    except ValidationError as err:
+        print(f"floclab run: invalid scene {args.scene}:", file=sys.stderr)
+        for e in err.errors():
+            loc = ".".join(str(p) for p in e["loc"]) or "(scene)"
+            print(f"  {loc}: {e['msg']}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as err:
+        print(f"floclab run: cannot read {args.scene}: {err}", file=sys.stderr)
+        return 2
+
+    stop = {"flag": False}
+
+    def on_sigint(signum, frame):
+        stop["flag"] = True
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    bar = None if args.quiet else ProgressBar()
+    try:
+        result = simulate(scene, progress=bar, should_stop=lambda: stop["flag"])
+    except SimulationError as err:
+        if bar:
+            bar.close()
+        print(f"floclab run: simulation failed: {err}", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if bar:
+        bar.close()
+    if args.out:
+        from .h5md import write_result
+
+        write_result(result, args.out)
+    if args.summary:
+        summary = run_summary(result)
+        Path(args.summary).write_text(json.dumps(summary, indent=1))
+    st = result.stats
+    print(f"{'stopped' if not result.completed else 'done'}: N={scene.n_particles} "
+          f"t={result.t[-1]:g} steps={st['steps']} N_f {result.n_f[0]} -> {result.n_f[-1]} "
+          f"({st['wall_seconds']:.2f} s, {st['particle_steps_per_second'] / 1e6:.1f} M "
+          f"particle-steps/s)" + (f" -> {args.out}" if args.out else ""))
+    return 0 if result.completed else 130
+
+
+def run_summary(result) -> dict:
+    """The --summary content: analysis.summarize plus the engine's counters.
+
+    Keys include n_f, t, n_f_min, b, t_char (null when undefined) and, for a
+    two-particle scene, gap.
+    """
+    from .analysis import summarize
+
+    out = summarize(result)
+    out["stats"] = result.stats
+    out["scene"] = result.scene.model_dump(mode="json")
+    return out
+
+
+def cmd_study_tc(args: argparse.Namespace) -> int:
+    from .studies import contact_time_study, format_contact_time_study
+
+    res = contact_time_study(seeds=args.seeds, t_end=args.t_end,
+                             tc_over_d=tuple(args.tc_over_d))
+    print(json.dumps(res, indent=2) if args.json else format_contact_time_study(res))
+    return 0
+
+
+def register(subparsers) -> None:
+    run = subparsers.add_parser(
+        "run", help="run one scene locally (progress bar; writes H5MD and a JSON summary)",
+        description="Run SCENE.json locally. Ctrl-C stops between chunks and keeps the frames.")
+    run.add_argument("scene", nargs="?", help="scene JSON file ('-' for stdin)")
+    run.add_argument("--out", help="trajectory file to write (H5MD, .h5)")
+    run.add_argument("--summary", help="JSON summary to write (n_f, t, n_f_min, b, t_char, gap)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--schema", action="store_true", help="print the scene JSON schema and exit")
+    run.set_defaults(func=cmd_run)
+
+    study = subparsers.add_parser("study", help="numerical studies of the engine")
+    which = study.add_subparsers(dest="study", required=True)
+    tc = which.add_parser("tc", help="convergence of N_f,min and b in the contact time T_c")
+    tc.add_argument("--seeds", type=int, default=5)
+    tc.add_argument("--t-end", type=float, default=100.0)
+    tc.add_argument("--tc-over-d", type=float, nargs="+", default=[0.16, 0.08, 0.04, 0.02])
+    tc.add_argument("--json", action="store_true")
+    tc.set_defaults(func=cmd_study_tc)
