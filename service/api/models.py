@@ -10,7 +10,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, model_serializer
 
 JobStatus = Literal["accepted", "running", "successful", "failed", "dismissed"]
 
@@ -34,24 +34,33 @@ CONFORMANCE = [
 JSON = "application/json"
 
 
-class Link(BaseModel):
+class Document(BaseModel):
+    """A response document: optional members that are unset are left out, not null
+    (OGC's schemas type ``started``, ``title``... as strings, without null)."""
+
+    @model_serializer(mode="wrap")
+    def _drop_none(self, handler: SerializerFunctionWrapHandler):
+        return {key: value for key, value in handler(self).items() if value is not None}
+
+
+class Link(Document):
     href: str
     rel: str
     type: str | None = None
     title: str | None = None
 
 
-class LandingPage(BaseModel):
+class LandingPage(Document):
     title: str
     description: str
     links: list[Link]
 
 
-class Conformance(BaseModel):
+class Conformance(Document):
     conformsTo: list[str]
 
 
-class ProcessSummary(BaseModel):
+class ProcessSummary(Document):
     id: str
     title: str
     description: str
@@ -61,7 +70,7 @@ class ProcessSummary(BaseModel):
     links: list[Link]
 
 
-class InputDescription(BaseModel):
+class InputDescription(Document):
     title: str | None = None
     description: str | None = None
     minOccurs: int = 1
@@ -79,7 +88,7 @@ class ProcessDescription(ProcessSummary):
     )
 
 
-class ProcessList(BaseModel):
+class ProcessList(Document):
     processes: list[ProcessSummary]
     links: list[Link]
 
@@ -95,7 +104,7 @@ class ExecuteRequest(BaseModel):
     subscriber: dict[str, Any] | None = Field(None, description="accepted and ignored (no callbacks)")
 
 
-class StatusInfo(BaseModel):
+class StatusInfo(Document):
     """The state of one job (OGC statusInfo), plus floclab's parent/attempt fields."""
 
     jobID: str
@@ -113,35 +122,35 @@ class StatusInfo(BaseModel):
     links: list[Link]
 
 
-class JobList(BaseModel):
+class JobList(Document):
     jobs: list[StatusInfo]
     links: list[Link]
     numberMatched: int
     numberReturned: int
 
 
-class WorkerState(BaseModel):
+class WorkerState(Document):
     pid: int | None
     alive: bool
     jobID: str | None = Field(None, description="the job it runs now")
     restarts: int = 0
 
 
-class WorkersHealth(BaseModel):
+class WorkersHealth(Document):
     configured: int
     alive: int
     pids: list[int] = Field(description="pids of the live workers")
     processes: list[WorkerState] = []
 
 
-class Health(BaseModel):
+class Health(Document):
     status: Literal["ok", "degraded"]
     db: Literal["ok", "error"]
     workers: WorkersHealth
     version: str
 
 
-class LawSummary(BaseModel):
+class LawSummary(Document):
     id: str
     name: str
     created: dt.datetime | None = None
@@ -153,6 +162,6 @@ class Law(LawSummary):
     law: dict[str, Any] = Field(description="coefficients, exponents, uncertainties, deviation")
 
 
-class LawList(BaseModel):
+class LawList(Document):
     laws: list[LawSummary]
     links: list[Link]

@@ -215,7 +215,7 @@ def test_async_submission_gives_201_location_and_status(client):
     assert r.headers["location"] == f"/jobs/{info['jobID']}"
     assert r.headers["preference-applied"] == "respond-async"
     assert info["status"] == "accepted" and info["processID"] == "simulate" and info["type"] == "process"
-    assert info["progress"] == 0 and info["created"] and info["started"] is None
+    assert info["progress"] == 0 and info["created"] and "started" not in info
     again = client.get(r.headers["location"]).json()
     assert again["jobID"] == info["jobID"]
     rels = {link["rel"] for link in again["links"]}

@@ -126,7 +126,7 @@ def wait_running_with_progress(client, job_id, timeout=FIRST_JOB_TIMEOUT):
 
 
 def worker_of(client, job_id) -> dict | None:
-    return next((w for w in client.health()["workers"]["processes"] if w["jobID"] == job_id), None)
+    return next((w for w in client.health()["workers"]["processes"] if w.get("jobID") == job_id), None)
 
 
 # --------------------------------------------------------------------------
@@ -224,7 +224,7 @@ def test_dismissed_running_job_stops_and_its_worker_takes_the_next(client):
 
     client.dismiss(slow[1])
     deadline = time.monotonic() + 30
-    while any(w["jobID"] for w in client.health()["workers"]["processes"]):
+    while any(w.get("jobID") for w in client.health()["workers"]["processes"]):
         assert time.monotonic() < deadline, client.health()
         time.sleep(0.2)
 
