@@ -30,6 +30,7 @@ by /health and the tests) without asking the workers.
 from __future__ import annotations
 
 import ctypes
+import json
 import logging
 import multiprocessing as mp
 import os
@@ -141,7 +142,40 @@ def run_one(store, job, worker_id: str, settings: Settings, shutdown: threading.
     if outputs is None:
         store.fail(job.id, worker_id, "the process stopped without a result")
         return "failed"
+    try:
+        outputs = json_safe(outputs)
+    except (TypeError, ValueError) as exc:
+        store.fail(job.id, worker_id, f"the process returned outputs that are not JSON: {exc}")
+        return "failed"
     return "successful" if store.complete(job.id, worker_id, outputs) else "stopped"
+
+
+def json_safe(value):
+    """``value`` with numpy scalars and arrays turned into plain JSON types.
+
+    Non-finite floats become None (JSON has no NaN).
+    """
+    import math
+
+    import numpy as np
+
+    def default(obj):
+        if isinstance(obj, np.ndarray):
+            return obj.tolist()
+        if isinstance(obj, np.generic):
+            return obj.item()
+        raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+    def clean(obj):
+        if isinstance(obj, float) and not math.isfinite(obj):
+            return None
+        if isinstance(obj, dict):
+            return {k: clean(v) for k, v in obj.items()}
+        if isinstance(obj, list):
+            return [clean(v) for v in obj]
+        return obj
+
+    return clean(json.loads(json.dumps(value, default=default)))
 
 
 def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -> None:
@@ -180,6 +214,12 @@ def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -
             current.value = job.id.encode()
             try:
                 run_one(store, job, worker_id, settings, stopping)
+            except Exception as exc:  # the store itself failed: keep the worker alive
+                log.exception("worker %s: job %s could not be reported", worker_id, job.id)
+                try:
+                    store.fail(job.id, worker_id, f"internal error: {_format_error(exc)}")
+                except Exception:
+                    log.exception("worker %s: could not fail job %s", worker_id, job.id)
             finally:
                 current.value = b""
     finally:

@@ -266,8 +266,9 @@ def test_workers_stop_when_the_service_is_killed(service, tmp_path):
         target=_run_service, args=(make_settings(tmp_path).model_dump(mode="json"),))
     helper.start()
     try:
-        wait_for(lambda: store.get(job.id).status == "running", 30, "the job to start")
-        worker_pid = int((tmp_path / f"{job.id}.attempts").read_text().split()[0])
+        log = tmp_path / f"{job.id}.attempts"  # the worker writes its pid there
+        wait_for(lambda: log.exists() and log.read_text().strip(), 30, "the job to start")
+        worker_pid = int(log.read_text().split()[0])
         os.kill(helper.pid, signal.SIGKILL)
         wait_for(lambda: _gone(worker_pid), 10, "the orphaned worker to exit")
     finally:

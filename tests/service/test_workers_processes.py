@@ -184,3 +184,25 @@ def test_check_limits(settings):
     with pytest.raises(LimitError, match="max_particles"):
         check_limits("sweep", big_scene, small)
     check_limits("fit-law", FitLawRequest(job_ids=["a"]), small)
+
+
+def test_outputs_are_made_json_safe(store, settings):
+    from floclab.service.processes import PROCESSES, Process, register
+
+    register(Process(id="test-numpy", title="", description="", version="0",
+                     inputs_ref="floclab.service.processes:FitLawRequest",
+                     execute=lambda inputs, ctx: {"n": np.int64(3), "x": np.arange(2) / 2,
+                                                  "bad": float("nan")}))
+    register(Process(id="test-object", title="", description="", version="0",
+                     inputs_ref="floclab.service.processes:FitLawRequest",
+                     execute=lambda inputs, ctx: {"obj": object()}))
+    try:
+        store.submit("test-numpy", {})
+        outcome, job = run_next(store, settings)
+        assert outcome == "successful" and job.outputs == {"n": 3, "x": [0.0, 0.5], "bad": None}
+        store.submit("test-object", {})
+        outcome, job = run_next(store, settings)
+        assert outcome == "failed" and "not JSON" in job.message
+    finally:
+        PROCESSES.pop("test-numpy")
+        PROCESSES.pop("test-object")
