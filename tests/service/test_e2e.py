@@ -18,6 +18,7 @@ later runs fast), hence the generous first timeout.
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import socket
@@ -261,3 +262,43 @@ def test_bad_inputs_over_http(client):
     with pytest.raises(ApiError) as err:
         client.job("nope")
     assert err.value.status == 404
+
+
+def floclab(*args, url, timeout=FIRST_JOB_TIMEOUT) -> subprocess.CompletedProcess:
+    env = {**os.environ, "FLOCLAB_URL": url}
+    env.pop("FLOCLAB_API_TOKEN", None)
+    return subprocess.run([sys.executable, "-m", "floclab.service.cli", *args], capture_output=True, text=True,
+                          env=env, timeout=timeout)
+
+
+def test_cli_submit_sweep_status_against_the_server(server, tmp_path):
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps(SCENE | {"seed": 50}))
+    done = floclab("submit", str(scene), "--wait", url=server.url)
+    assert done.returncode == 0, done.stderr
+    info = json.loads(done.stdout)
+    assert info["status"] == "successful" and "successful 100 %" in done.stderr
+
+    sweep = tmp_path / "sweep.json"
+    sweep.write_text(json.dumps({"base": {"N": 8, "t_end": 2.0}, "grid": {"Co": [5e-4, 2e-3]}}))
+    done = floclab("sweep", str(sweep), "--wait", url=server.url)
+    assert done.returncode == 0 and json.loads(done.stdout)["processID"] == "sweep", done.stderr
+
+    listing = floclab("status", "--process", "sweep", url=server.url)
+    assert listing.returncode == 0 and "2 of 2 runs successful" in listing.stdout
+    one = floclab("status", info["jobID"], "--results", url=server.url)
+    assert json.loads(one.stdout)["n_particles"] == 12
+
+    scene.write_text(json.dumps({"N": 12, "D": 0}))
+    bad = floclab("submit", str(scene), url=server.url)
+    assert bad.returncode == 2 and "inputs.D: Input should be greater than 0" in bad.stderr
+
+
+def test_bench_api_against_the_server(server):
+    done = floclab("bench", "api", "--concurrency", "1,4", "--requests", "20", "--probes", "2", "--json",
+                   url=server.url)
+    assert done.returncode == 0, done.stderr
+    figures = json.loads(done.stdout)
+    assert [row["clients"] for row in figures["predict"]] == [1, 4]
+    assert all(row["requests_per_s"] > 0 and row["p99_ms"] >= row["p50_ms"] for row in figures["predict"])
+    assert figures["queue_start"]["probes"] == 2 and figures["queue_start"]["median_ms"] >= 0
