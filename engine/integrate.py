@@ -168,8 +168,9 @@ def pair_forces(x, u, w, F, T, start, nbr, shift, spring, uin,
                     spring[k] = 0.0
                 continue
             d = math.sqrt(d2)
-            nx = dx / d
-            ny = dy / d
+            inv_d = 1.0 / d
+            nx = dx * inv_d
+            ny = dy * inv_d
             zeta = d - D
             gx = ui - u[j, 0]
             gy = vi - u[j, 1]
@@ -179,16 +180,16 @@ def pair_forces(x, u, w, F, T, start, nbr, shift, spring, uin,
             fn = 0.0  # along +n, on i
             ft = 0.0  # along t, on i
             if zeta <= zeta_min:
-                delta = zeta_min - zeta
-                if delta > max_delta:
-                    max_delta = delta
-                if delta > max_overlap:
-                    info[I_STATUS] = 1
-                    info[I_P1] = i
-                    info[I_P2] = j
-                    stats[0] = max_delta
-                    return -1
                 if do_contact:
+                    delta = zeta_min - zeta
+                    if delta > max_delta:
+                        max_delta = delta
+                    if delta > max_overlap:
+                        info[I_STATUS] = STATUS_OVERLAP
+                        info[I_P1] = i
+                        info[I_P2] = j
+                        stats[0] = max_delta
+                        return -1
                     if uin[k] == 0.0:
                         # first step of this contact: the approach speed sets
                         # the stiffness for the contact's life (floored)
@@ -204,7 +205,7 @@ def pair_forces(x, u, w, F, T, start, nbr, shift, spring, uin,
                         spring[k] = spr
                         ft += ftc
                 # Cohesion is held at its zeta_min value in contact (a
-                # deliberate extension of SPEC 5, see forces.cohesion_in_contact);
+                # deliberate extension of SPEC 5, see the note at the end of forces.py);
                 # lubrication acts for zeta > zeta_min only, as in the SPEC.
                 if do_coh:
                     fn += coh_contact
@@ -265,6 +266,13 @@ def drag(u, uf, W, E):
 
 
 @njit(inline="always", cache=True)
+def fluid_velocity(x, uf):
+    """u_f at every particle: a loop of its own, branch-free, so it vectorises."""
+    for i in range(x.shape[0]):
+        uf[i, 0], uf[i, 1] = cellular_velocity(x[i, 0], x[i, 1])
+
+
+@njit(inline="always", cache=True)
 def kick(u, w, F, T, a_m, a_i):
     for i in range(u.shape[0]):
         u[i, 0] += a_m * F[i, 0]
@@ -317,7 +325,7 @@ def advance(n_steps, x, u, w, uf, F, T, x_ref, start, nbr, shift, spring, uin,
             ey = x[i, 1] - x_ref[i, 1]
             if not ex * ex + ey * ey < lim2:  # also true for NaN
                 rebuild = True
-            uf[i, 0], uf[i, 1] = cellular_velocity(x[i, 0], x[i, 1])
+        fluid_velocity(x, uf)
         if rebuild:
             for i in range(n):
                 if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1])

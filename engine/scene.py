@@ -97,7 +97,9 @@ class Scene(BaseModel):
         None, gt=0, description="sampling interval (default 0.5; 0.01 for binary)"
     )
     skin: float = Field(0.3, gt=0, le=5, description="Verlet skin in units of D")
-    max_overlap: float = Field(0.05, gt=0, lt=0.5, description="failure bound, in D")
+    max_overlap: float = Field(
+        0.05, gt=0, lt=0.5, description="failure bound on overlaps, in D (with contact on)"
+    )
     u_in_floor: float | None = Field(None, gt=0, description="floor of u_in")
 
     @field_validator("*", mode="before")
@@ -240,9 +242,14 @@ class Scene(BaseModel):
         cutoff of any centre (area argument with disks of radius a/2); each
         pair is stored once.
         """
+        n = self.n_particles
+        if not self.contact:
+            # without contacts particles may pile up: room for 64 partners
+            # each (or all pairs); beyond that the run fails with a message
+            return min(n * (n - 1) // 2, 64 * n) + 16
         a = self.D * (1.0 - self.max_overlap)
         per = (2.0 * self.list_cutoff / a + 1.0) ** 2
-        return int(math.ceil(self.n_particles * per / 2)) + 16
+        return int(math.ceil(n * per / 2)) + 16
 
     @property
     def uses_cohesion(self) -> bool:
