@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 from enum import Enum
 from typing import Annotated, Any
 
@@ -13,6 +14,7 @@ from fastapi.responses import FileResponse, StreamingResponse
 
 from .. import problems
 from ..queue import JobRecord
+from ..settings import Settings
 from ..storage import plots_dir, trajectory_path
 from . import plots
 from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep
@@ -106,7 +108,8 @@ def results(job: JobDep) -> dict[str, Any]:
     return job.outputs or {}
 
 
-def _trajectory(job: JobRecord, settings) -> Any:
+def _trajectory(job: JobRecord, settings: Settings) -> Path:
+    """The trajectory file of a successful simulate job, or a 404/409/410 problem."""
     if job.process not in TRAJECTORY_PROCESSES:
         raise problems.not_found(f"job {job.id} is a {job.process} job; only simulate jobs have a trajectory")
     require_successful(job)
