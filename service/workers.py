@@ -253,6 +253,9 @@ class _Slot:
     current: object = None  # shared char array: the job being run
     unowned_since: float | None = None
     restarts: int = 0
+    backoff: float = 0.0  # seconds to wait before the next restart
+    restart_at: float = 0.0  # monotonic time of a delayed restart
+    started: float = 0.0  # monotonic time of the last start
     history: list[int] = field(default_factory=list)
 
 
@@ -296,6 +299,7 @@ class WorkerPool:
         slot.worker_id = f"{os.uname().nodename}:{self.pool_id}:{slot.index}:{uuid.uuid4().hex[:6]}"
         slot.current = self._ctx.Array(ctypes.c_char, _JOB_ID_BYTES, lock=False)
         slot.unowned_since = None
+        slot.started = time.monotonic()
         slot.process = self._ctx.Process(
             target=_worker_main,
             args=(self.settings.model_dump(mode="json"), slot.worker_id, slot.current,
@@ -381,16 +385,38 @@ class WorkerPool:
                 if proc is None or self._stopping.is_set():
                     continue
                 if not proc.is_alive():
-                    log.warning("worker %s (pid %s) died with exit code %s; restarting",
-                                slot.worker_id, proc.pid, proc.exitcode)
-                    proc.join(timeout=1)
-                    job_id = _read(slot.current)
-                    if job_id:  # no need to wait for its lease to run out
-                        self.store.expire_lease(job_id, slot.worker_id)
-                    slot.restarts += 1
-                    self._spawn(slot)
+                    self._restart_dead(slot, now)
                     continue
                 self._check_owned(slot, now)
+
+    def _restart_dead(self, slot: _Slot, now: float) -> None:
+        """Restart a dead worker; back off when it dies without a job.
+
+        A worker that died running a job was killed by that job (or by an
+        operator): its job runs again (attempt counted) and the worker is
+        restarted at once. A worker that died idle is failing on its own
+        (bad plugin, broken environment): restarts wait 1, 2, 4 ... 30 s so
+        the supervisor does not spin.
+        """
+        proc = slot.process
+        if slot.restart_at == 0.0:
+            job_id = _read(slot.current)
+            log.warning("worker %s (pid %s) died with exit code %s%s", slot.worker_id, proc.pid,
+                        proc.exitcode, f" running job {job_id}" if job_id else " while idle")
+            proc.join(timeout=1)
+            if job_id:  # no need to wait for its lease to run out
+                self.store.expire_lease(job_id, slot.worker_id)
+                slot.backoff = 0.0
+            elif now - slot.started > 60:  # it had been healthy: start over
+                slot.backoff = 1.0
+            else:
+                slot.backoff = min(30.0, max(1.0, 2 * slot.backoff))
+            slot.restart_at = now + slot.backoff
+        if now < slot.restart_at:
+            return
+        slot.restart_at = 0.0
+        slot.restarts += 1
+        self._spawn(slot)
 
     def _check_owned(self, slot: _Slot, now: float) -> None:
         """SIGKILL a worker that keeps running a job it no longer owns."""

@@ -276,3 +276,10 @@ def test_workers_stop_when_the_service_is_killed(service, tmp_path):
         helper.join(timeout=5)
     back = store.get(job.id)
     assert back.status == "accepted" and back.attempts == 0  # released, not lost
+
+
+def test_a_worker_that_cannot_start_is_restarted_with_backoff(service):
+    pool = service(plugins=["floclab_no_such_plugin"], supervisor_seconds=0.05)
+    time.sleep(4.0)  # dies at once each time: restarts after 1 s, then 2 s
+    restarts = pool.workers()[0]["restarts"]
+    assert 1 <= restarts <= 3
