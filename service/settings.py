@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -33,6 +34,10 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
 
+    executor: Literal["local", "dask"] = Field("local", description="who runs the jobs")
+    dask_scheduler: str | None = Field(
+        None, description="Dask scheduler address (executor=dask); none: a LocalCluster"
+    )
     workers: int = Field(default_factory=_default_workers, ge=0, description="local worker processes")
     lease_seconds: float = Field(30.0, gt=0, description="a claim is lost unless renewed this often")
     heartbeat_seconds: float = Field(2.0, gt=0, description="lease renewal and progress interval")
