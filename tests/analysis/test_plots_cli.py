@@ -1,0 +1,159 @@
+"""PNG plots and the analyze / predict / calibrate commands."""
+
+import argparse
+import io
+import json
+
+import httpx
+import numpy as np
+import pytest
+
+from floclab.engine import analysis, calibrate, cli_analysis, laws, plots
+from floclab.engine.scene import Scene
+
+PNG = b"\x89PNG\r\n\x1a\n"
+TRAN = ["--G", "50", "--c-mg-l", "50", "--D-p-um", "5", "--rho-p", "2650", "--rho-f", "1000",
+        "--mu", "1e-3", "--a1", "500", "--a2", "35"]
+
+
+def parser():
+    p = argparse.ArgumentParser(prog="floclab")
+    cli_analysis.register(p.add_subparsers(dest="command", required=True))
+    return p
+
+
+def run(argv):
+    args = parser().parse_args(argv)
+    out, err = io.StringIO(), io.StringIO()
+    code = args.func(args, out=out, err_out=err)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture
+def summary(helpers):
+    rng = np.random.default_rng(0)
+    t = np.arange(0.0, 200.0 + 1e-9, 0.5)
+    n_f = helpers.synthetic_nf(t, 100, 20, -0.1, 1.0, rng, 100)
+    res = helpers.make_result(n_f, t, Scene(N=100, D=0.1, St=0.5, Co=0.005), rng)
+    return res, analysis.summarize(res)
+
+
+def _is_png(data):
+    return data[:8] == PNG and len(data) > 5000
+
+
+def test_plots_are_png(summary, tmp_path):
+    _, s = summary
+    assert _is_png(plots.plot_nf(s["t"], s["n_f"], s["fit"], path=tmp_path / "nf.png"))
+    assert (tmp_path / "nf.png").read_bytes()[:8] == PNG
+    assert _is_png(plots.plot_size_distribution(s["size_distribution"]))
+    rng = np.random.default_rng(1)
+    recs = []
+    for _ in range(30):
+        x = dict(St=float(rng.uniform(0.05, 5)), Co=float(rng.uniform(1e-3, 0.02)),
+                 D=float(rng.uniform(0.04, 0.1)), phi=float(rng.uniform(0.005, 0.09)),
+                 rho_s=float(rng.uniform(1, 3)), W=float(rng.uniform(0, 2)))
+        recs.append(dict(x, N=1e6, n_f_min=1e6 / float(laws.n_max(**x)) * rng.uniform(0.8, 1.2),
+                         b=float(laws.b_coefficient(**x)) * rng.uniform(0.8, 1.2)))
+    assert _is_png(plots.plot_law_deviation(laws.refit_law(recs, n_boot=10), recs))
+    cal = calibrate.calibrate({"model": "paper", "use_lab_data": True})
+    assert _is_png(plots.plot_calibration([cal]))
+    assert _is_png(plots.plot_prediction(laws.predict({"physical": {"G": 50, "c": 0.05, "D_p": 5e-6}})))
+
+
+def test_analyze_results_table_and_plots(summary, tmp_path):
+    res, s = summary
+    out = io.StringIO()
+    rep = cli_analysis.analyze_results([res, res], ["a", "b"], plot_dir=tmp_path, out=out)
+    text = out.getvalue()
+    assert "N_f,min" in text and f"{s['n_f_min']:.6g}" in text and "ensemble of 2 runs" in text
+    assert rep["ensemble"]["n_f_min"]["std"] == 0.0
+    assert (tmp_path / "a_nf.png").read_bytes()[:8] == PNG
+    assert (tmp_path / "b_fsd.png").read_bytes()[:8] == PNG
+
+
+def test_analyze_command_on_an_h5md_file(summary, tmp_path):
+    h5md = pytest.importorskip("floclab.engine.h5md")
+    res, s = summary
+    path = tmp_path / "run.h5"
+    h5md.write_result(res, path)
+    code, out, err = run(["analyze", str(path), "--json"])
+    assert code == 0, err
+    again = json.loads(out)["runs"]["run"]
+    assert again["n_f_min"] == pytest.approx(s["n_f_min"], rel=1e-12)
+    assert again["b"] == pytest.approx(s["b"], rel=1e-9)
+    code, out, err = run(["analyze", str(tmp_path / "missing.h5")])
+    assert code == 2 and "error" in err
+
+
+def test_predict_command_local(tmp_path):
+    code, out, _ = run(["predict", *TRAN, "--t", "0", "600", "3600", "--plot-dir", str(tmp_path)])
+    assert code == 0
+    assert "D_f,eq [um]" in out and "Co" in out
+    direct = laws.predict({"physical": {"G": 50, "c": 0.05, "D_p": 5e-6, "rho_p": 2650,
+                                        "rho_f": 1000, "mu": 1e-3}, "a1": 500, "a2": 35,
+                           "t": [0, 600, 3600]})
+    assert f"{direct['D_f_eq_um']:.6g}" in out
+    assert (tmp_path / "predict.png").read_bytes()[:8] == PNG
+    # the same from a JSON file
+    f = tmp_path / "req.json"
+    f.write_text(json.dumps({"physical": {"G": 50, "c": 0.05, "D_p": 5e-6}, "t": [0, 60]}))
+    code, out, _ = run(["predict", "--json-file", str(f), "--json"])
+    assert code == 0 and json.loads(out)["t_s"] == [0, 60]
+
+
+def test_predict_command_names_bad_fields():
+    code, _, err = run(["predict", "--G", "50", "--c", "0.05", "--D-p", "5"])
+    assert code == 2 and "physical.D_p" in err
+
+
+def test_predict_command_server(monkeypatch):
+    seen = {}
+
+    def fake_post(url, json=None, headers=None, timeout=None):
+        seen["url"], seen["json"] = url, json
+        outputs = laws.predict(json["inputs"])
+        return httpx.Response(200, json=outputs, request=httpx.Request("POST", url))
+
+    monkeypatch.setattr(httpx, "post", fake_post)
+    code, out, err = run(["predict", *TRAN, "--server", "http://example.test/", "--json"])
+    assert code == 0, err
+    assert seen["url"] == "http://example.test/processes/predict/execution"
+    assert seen["json"]["inputs"]["physical"]["D_p"] == pytest.approx(5e-6)
+    assert json.loads(out)["D_f_eq_um"] == pytest.approx(89.0, rel=0.03)
+
+    def failing_post(url, json=None, headers=None, timeout=None):
+        problem = {"title": "invalid input", "errors": [{"field": "inputs.physical.G", "message": "bad"}]}
+        return httpx.Response(422, json=problem, request=httpx.Request("POST", url))
+
+    monkeypatch.setattr(httpx, "post", failing_post)
+    code, _, err = run(["predict", *TRAN, "--server", "http://example.test"])
+    assert code == 2 and "inputs.physical.G: bad" in err
+
+
+def test_calibrate_command(tmp_path):
+    code, out, err = run(["calibrate", "--model", "all", "--lab-data", "--plot-dir", str(tmp_path)])
+    assert code == 0, err
+    for model in ("winterwerp", "kuprenas", "paper"):
+        assert model in out
+    assert (tmp_path / "calibration.png").read_bytes()[:8] == PNG
+    # a CSV series
+    lab = calibrate.load_lab_series()
+    f = tmp_path / "series.csv"
+    f.write_text("t_s,D_um\n" + "\n".join(f"{t},{d}" for t, d in zip(lab["t_s"], lab["D50_um"])))
+    code, out, err = run(["calibrate", "--model", "paper", "--csv", str(f), "--G", "35", "--c", "0.05",
+                          "--D-p", "7e-6", "--rho-p", "2500", "--n-f", "2.5", "--t0", "60",
+                          "--D0", "20", "--json"])
+    assert code == 0, err
+    ref = calibrate.calibrate({"model": "paper", "use_lab_data": True})
+    assert json.loads(out)[0]["coefficients"]["a1"] == pytest.approx(ref["coefficients"]["a1"], rel=1e-6)
+    code, _, err = run(["calibrate", "--model", "paper", "--csv", str(f)])
+    assert code == 2 and "G" in err
+
+
+def test_bench_laws_throughput():
+    from floclab.engine import bench_laws
+
+    rep = bench_laws.run(points=200_000, repeat=3, model="paper")
+    assert rep["law"]["points_per_s"] > 1e6
+    assert rep["calibration"][0]["coefficients"]["a1"] > 0
