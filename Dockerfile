@@ -9,6 +9,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MPLBACKEND=Agg \
     FLOCLAB_DATA_DIR=/data \
+    FLOCLAB_HOST=0.0.0.0 \
     NUMBA_CACHE_DIR=/home/floclab/.cache/numba
 
 RUN useradd --create-home --uid 1000 floclab \
@@ -27,5 +28,6 @@ EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=20s --retries=3 \
     CMD python -c "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=4).status != 200)"
 
-# The README's start command; the host is opened so that the port can be published.
-CMD ["floclab", "serve", "--host", "0.0.0.0"]
+# The README's start command; FLOCLAB_HOST above opens the host so that the
+# published port reaches it.
+CMD ["floclab", "serve"]

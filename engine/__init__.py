@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import importlib
 
+__version__ = "0.1.0"
+
 _EXPORTS = {
     "Scene": "floclab.engine.scene",
     "Result": "floclab.engine.result",

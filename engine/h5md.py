@@ -65,7 +65,7 @@ Z_EDGE = 1.0
 
 def _floclab_version() -> str:
     try:
-        from floclab import __version__
+        from . import __version__
 
         return __version__
     except ImportError:  # pragma: no cover

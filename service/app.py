@@ -16,7 +16,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI, Request
 
-from .. import __version__
+from . import __version__
 from . import db, problems
 from .api import jobs, landing, laws, processes
 from .api.body_limit import BodySizeLimit, BodyTooLarge, too_large

@@ -6,7 +6,7 @@ from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 from sqlalchemy import text
 
-from ... import __version__
+from .. import __version__
 from .deps import ExecutorDep, SettingsDep, StoreDep
 from .models import (
     CONFORMANCE,
