@@ -93,6 +93,8 @@ class NfFit:
         d["window"] = [float(self.window[0]), float(self.window[1])]
         for k in ("n_f_int", "n_f_min", "b", "rms"):
             d[k] = float(d[k])
+        if d["b_se"] is not None and not math.isfinite(d["b_se"]):
+            d["b_se"] = None  # not estimable: strict JSON has no NaN
         return d
 
     def curve(self, t) -> np.ndarray:
@@ -320,7 +322,7 @@ def summarize(result) -> dict:
         "n_f_int": fit.n_f_int,
         "n_f_min": fit.n_f_min,
         "b": fit.b,
-        "b_se": fit.b_se,
+        "b_se": fit.as_dict()["b_se"],
         "t_char": fit.t_char,
         "n_max": n / fit.n_f_min,
         "fit": fit.as_dict(),

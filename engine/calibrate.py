@@ -272,6 +272,12 @@ def _start(model, inp, curve, t, D_um, t0, late):
     return np.log(best)
 
 
+def _finite_or_none(x) -> float | None:
+    """JSON-safe number: None for an undetermined (NaN/inf) value."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
 def calibrate(request: CalibrationRequest | dict) -> dict:
     """Fit the model's two coefficients to the measured series; JSON-safe dict.
 
@@ -311,7 +317,7 @@ def calibrate(request: CalibrationRequest | dict) -> dict:
     try:
         cov = s2 * np.linalg.inv(J.T @ J)
         se_log = np.sqrt(np.clip(np.diag(cov), 0, None))
-        corr = float(cov[0, 1] / (se_log[0] * se_log[1])) if np.all(se_log > 0) else None
+        corr = _finite_or_none(cov[0, 1] / (se_log[0] * se_log[1])) if np.all(se_log > 0) else None
     except np.linalg.LinAlgError:
         se_log, corr = np.full(2, np.nan), None
     model_at = curve(theta, t)
@@ -324,8 +330,8 @@ def calibrate(request: CalibrationRequest | dict) -> dict:
     out = {
         "model": model,
         "coefficients": {n: float(v) for n, v in zip(names, theta)},
-        "standard_errors": {n: float(v * s) for n, v, s in zip(names, theta, se_log)},
-        "log_standard_errors": {n: float(s) for n, s in zip(names, se_log)},
+        "standard_errors": {n: _finite_or_none(v * s) for n, v, s in zip(names, theta, se_log)},
+        "log_standard_errors": {n: _finite_or_none(s) for n, s in zip(names, se_log)},
         "correlation": corr,
         "residual_rms_um": rms_um,
         "loss": request.loss,

@@ -1,5 +1,7 @@
 """Calibration of the three models on the shared laboratory series and on synthetic data."""
 
+import json
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -17,6 +19,7 @@ def test_lab_series_loads():
 @pytest.mark.parametrize("model", ["winterwerp", "kuprenas", "paper"])
 def test_calibration_on_lab_series(model):
     r = calibrate.calibrate({"model": model, "use_lab_data": True})
+    json.dumps(r, allow_nan=False)  # strict JSON
     assert r["success"]
     assert r["n_points"] == 521  # the points after t0 = 60 s
     # the calibrated curve reproduces the measured late-time D50 within 5 %

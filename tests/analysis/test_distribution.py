@@ -61,7 +61,7 @@ def test_summarize_is_json_safe_and_consistent(helpers):
     n_f = helpers.synthetic_nf(t, 100, 20, -0.1, 1.0, rng, 100)
     res = helpers.make_result(n_f, t, scene, rng)
     s = analysis.summarize(res)
-    json.dumps(s)  # JSON-safe
+    json.dumps(s, allow_nan=False)  # strict JSON
     assert s["n_f_min"] == pytest.approx(n_f[(t >= 50) & (t <= 200)].mean(), rel=1e-12)
     assert s["b"] == pytest.approx(-0.1, rel=0.05)
     assert s["n_max"] == pytest.approx(100 / s["n_f_min"])
@@ -100,7 +100,7 @@ def test_ensemble_means_and_spreads(helpers):
     assert e["n_runs"] == 3 and e["seeds"] == [0, 1, 2]
     assert len(e["n_f_mean"]) == t.size
     assert e["record"]["n_f_min"] == pytest.approx(np.mean(vals))
-    json.dumps(e)
+    json.dumps(e, allow_nan=False)
 
 
 def test_ensemble_refuses_mixed_parameter_sets(helpers):

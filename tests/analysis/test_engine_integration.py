@@ -21,7 +21,7 @@ def runs():
 def test_summary_of_a_real_run_is_consistent(runs):
     r = runs[0]
     s = analysis.summarize(r)
-    json.dumps(s)
+    json.dumps(s, allow_nan=False)
     t = np.asarray(r.t)
     win = (t >= 5.0 - 1e-9) & (t <= 20.0 + 1e-9)  # last 3/4 of a 20-long run
     assert s["window"] == [5.0, 20.0]

@@ -181,7 +181,7 @@ TRAN = dict(G=50.0, rho_f=1000.0, mu=1e-3, D_p=5e-6, rho_p=2650.0, A_H=1e-20, c=
 
 def test_predict_physical_tran_case():
     out = laws.predict({"physical": TRAN, "a1": 500, "a2": 35, "n_f": 2.0, "t": [0, 60, 600, 3600]})
-    json.dumps(out)
+    json.dumps(out, allow_nan=False)
     d = units.to_dimensionless(**TRAN)
     nmax = float(laws.n_max(d["St"], d["Co"], d["D"], d["phi"], d["rho_s"], d["W"], a1=500))
     # the bare law (a1 = 1) is below one particle per floc here: the floor applies after a1
