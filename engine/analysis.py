@@ -75,7 +75,9 @@ class NfFit:
     exponent; b_se: its standard error from the Jacobian (None if not
     estimable); t_char: time to N/2 flocs, None when undefined (N_f,min >=
     N/2); window: (t0, t1) of N_f,min; rms: rms residual of the fit [flocs];
-    mode: 'spec' or 'free'.
+    mode: 'spec' or 'free'; unsettled: the fitted excess N_f - N_f,min at the
+    start of the window [flocs] — above ~0.5 N_f had not settled and the
+    SPEC's window mean is biased high (use mode='free').
     """
 
     n_particles: int
@@ -87,11 +89,12 @@ class NfFit:
     b_se: float | None = None
     rms: float = 0.0
     mode: str = "spec"
+    unsettled: float = 0.0
 
     def as_dict(self) -> dict:
         d = asdict(self)
         d["window"] = [float(self.window[0]), float(self.window[1])]
-        for k in ("n_f_int", "n_f_min", "b", "rms"):
+        for k in ("n_f_int", "n_f_min", "b", "rms", "unsettled"):
             d[k] = float(d[k])
         if d["b_se"] is not None and not math.isfinite(d["b_se"]):
             d["b_se"] = None  # not estimable: strict JSON has no NaN
@@ -154,7 +157,9 @@ def fit_nf(
         b, b_se, rms = 0.0, None, float(np.sqrt(np.mean((y - n_min) ** 2)))
     else:
         b, b_se, rms = _fit_b(tt, y, n_int, n_min)
+    unsettled = float((n_int - n_min) * math.exp(b * (window[0] - t[0]))) if b < 0 else 0.0
     return NfFit(
+        unsettled=max(unsettled, 0.0),
         n_particles=int(n_particles),
         n_f_int=n_int,
         n_f_min=n_min,
@@ -371,7 +376,8 @@ def ensemble(summaries: Sequence[dict]) -> dict:
     mu, sigma: mean, std (ddof 1), standard error, min, max and n. t_char
     statistics use the runs where it is defined; ``t_char_undefined`` counts
     the others. When all runs share a time grid, the mean and std of N_f(t)
-    too. ``record``: the parameters with the mean n_f_min and b.
+    and ``fit_of_mean``, the exponential fit of the mean curve. ``record``:
+    the parameters with the mean n_f_min and b.
     """
     if len(summaries) == 0:
         raise ValueError("summaries: empty")
@@ -405,6 +411,11 @@ def ensemble(summaries: Sequence[dict]) -> dict:
             out["n_f_mean"] = curves.mean(axis=0).tolist()
             out["n_f_std"] = (curves.std(axis=0, ddof=1) if len(summaries) > 1
                               else np.zeros(curves.shape[1])).tolist()
+            n = summaries[0].get("n_particles")
+            window = summaries[0].get("window")
+            if n is not None and len(grids[0]) >= 3:
+                out["fit_of_mean"] = fit_nf(grids[0], curves.mean(axis=0), n,
+                                            None if window is None else tuple(window)).as_dict()
     if first:
         rec = {k: first[k] for k in PARAMETER_KEYS if k in first}
         rec.update({"n_f_min": out["n_f_min"]["mean"], "b": out["b"]["mean"]})

@@ -100,6 +100,9 @@ def test_ensemble_means_and_spreads(helpers):
     assert e["n_runs"] == 3 and e["seeds"] == [0, 1, 2]
     assert len(e["n_f_mean"]) == t.size
     assert e["record"]["n_f_min"] == pytest.approx(np.mean(vals))
+    # the fit of the mean curve: N_f,min is the window mean of the mean curve
+    assert e["fit_of_mean"]["n_f_min"] == pytest.approx(np.mean(vals), rel=1e-12)
+    assert e["fit_of_mean"]["b"] == pytest.approx(-0.1, rel=0.05)
     json.dumps(e, allow_nan=False)
 
 

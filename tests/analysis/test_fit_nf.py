@@ -24,6 +24,7 @@ def test_spec_fit_recovers_known_parameters(seed, helpers):
     assert fit.b <= 0
     assert fit.window == (50.0, 200.0)
     assert fit.b_se is not None and 0 < fit.b_se < 0.005
+    assert fit.unsettled == pytest.approx(160 * math.exp(-5.0), rel=0.3)  # 1.08 flocs at t = 50
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -104,3 +105,13 @@ def test_bad_input_is_refused():
         analysis.fit_nf(T, np.full(T.size, 500), 100)
     with pytest.raises(ValueError, match="increasing"):
         analysis.fit_nf(T[::-1], np.full(T.size, 5), 100)
+
+
+def test_slow_decay_is_flagged_unsettled(helpers):
+    # b = -0.05: N_f is still 13 flocs above N_f,min at t = 50, the window mean is biased
+    rng = np.random.default_rng(11)
+    y = helpers.synthetic_nf(T, 200, 40.0, -0.05, 2.0, rng, 200)
+    spec = analysis.fit_nf(T, y, 200)
+    assert spec.n_f_min > 41.0 and spec.unsettled > 5.0
+    free = analysis.fit_nf(T, y, 200, mode="free")
+    assert free.n_f_min == pytest.approx(40.0, abs=0.5)
