@@ -137,6 +137,7 @@ def analyze_results(results, names=None, *, as_json=False, plot_dir=None, out=sy
                 ("N_f,min", s["n_f_min"]),
                 ("b", s["b"]),
                 ("t_char", s["t_char"]),
+                ("unsettled at window [flocs]", s["fit"]["unsettled"]),
                 ("N_max = N/N_f,min", s["n_max"]),
                 ("log-normal mu", ln["mu"]),
                 ("log-normal sigma", ln["sigma"]),
