@@ -16,9 +16,9 @@ The ODE is integrated for z = ln((D - D_p) / D_p) with an automatic
 stiff/non-stiff solver (LSODA by default; Radau and BDF selectable), so D
 stays above D_p by construction and the breakup term, whose derivative is
 unbounded at D = D_p when p < 1, is smooth in z. A start at D0 = D_p begins at
-D_p (1 + 1e-10). The equilibrium D_e (growth = breakup) is unique for
-p + 2 q >= 3 - n_f (always true for the defaults) and found by bracketing and
-Brent's method.
+D_p (1 + 1e-10). The equilibrium D_e (growth = breakup) is unique when
+2 q + n_f >= 3 (breakup/growth ~ (D - D_p)^p D^(2q + n_f - 3) then increases
+with D; true for the defaults) and is found by bracketing and Brent's method.
 """
 
 from __future__ import annotations
