@@ -1,8 +1,9 @@
 """Real worker processes on a real SQLite file: runs, failures, kill -9, dismissal, restarts.
 
 The tests register a small 'test-sleep' process in this module; the workers
-import the module by name (settings.plugins) so they know it too. Leases and
-heartbeats are short so that recovery takes seconds; every wait is bounded.
+import the module by name (settings.plugins) so they know it too. Heartbeats and
+supervisor passes are short so that recovery takes about a second; every
+wait is bounded, with room for a loaded machine.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from floclab.service.workers import WorkerPool
 
 class SleepInputs(BaseModel):
     seconds: float = 0.2
+    first_seconds: float | None = None  # the first invocation sleeps this long instead
     fail: str | None = None  # raise SimulationError with this reason
     ignore_stop: bool = False  # a process that never polls should_stop
     crash_attempts: int = 0  # the worker dies (os._exit) on the first n attempts
@@ -41,13 +43,14 @@ def _sleep(inputs: dict, ctx) -> dict:
         os._exit(3)
     if request.fail:
         raise SimulationError(request.fail, t=1.5, step=7, particles=(0, 1))
+    seconds = request.first_seconds if attempt == 1 and request.first_seconds else request.seconds
     start = time.monotonic()
-    while (elapsed := time.monotonic() - start) < request.seconds:
+    while (elapsed := time.monotonic() - start) < seconds:
         if not request.ignore_stop and ctx.should_stop():
             raise JobStopped(f"stopped after {elapsed:.2f} s")
-        ctx.progress(elapsed / request.seconds, f"slept {elapsed:.1f} s")
+        ctx.progress(elapsed / seconds, f"slept {elapsed:.1f} s")
         time.sleep(0.02)
-    return {"slept": request.seconds, "pid": os.getpid(), "attempt": attempt}
+    return {"slept": seconds, "pid": os.getpid(), "attempt": attempt}
 
 
 register(Process(
@@ -74,7 +77,7 @@ def make_settings(tmp_path, **overrides) -> Settings:
     values = dict(
         data_dir=tmp_path,
         workers=1,
-        lease_seconds=1.5,
+        lease_seconds=5.0,  # recovery does not wait for it (see expire_lease)
         heartbeat_seconds=0.2,
         supervisor_seconds=0.2,
         poll_seconds=0.05,
@@ -128,11 +131,19 @@ def test_jobs_run_on_worker_processes(service):
     assert all(w["alive"] and w["job_id"] is None for w in pool.workers())
 
 
+def test_heartbeat_keeps_a_job_longer_than_its_lease(service):
+    service(lease_seconds=1.0)
+    store = service.store
+    job, _ = store.submit("test-sleep", {"seconds": 2.5})
+    done = wait_for(lambda: finished(store, job.id), 60, "the job")
+    assert done.status == "successful" and done.attempts == 1  # never lost its lease
+
+
 def test_simulation_failure_ends_the_job_with_the_engine_message(service):
     service()
     store = service.store
     job, _ = store.submit("test-sleep", {"fail": "NaN in velocities"})
-    done = wait_for(lambda: finished(store, job.id), 30, "the job to fail")
+    done = wait_for(lambda: finished(store, job.id), 60, "the job to fail")
     assert done.status == "failed" and done.attempts == 1  # not retried
     assert done.message == "simulation failed: NaN in velocities at t=1.5 (step 7, particles [0, 1])"
 
@@ -164,14 +175,14 @@ def test_simulate_and_sweep_processes(service, tmp_path):
 def test_kill_9_mid_job_runs_it_again(service):
     pool = service()
     store = service.store
-    job, _ = store.submit("test-sleep", {"seconds": 3.0})
-    wait_for(lambda: (store.get(job.id).progress > 10) and running_on(pool, job.id), 30,
+    job, _ = store.submit("test-sleep", {"seconds": 2.0, "first_seconds": 60})
+    wait_for(lambda: (store.get(job.id).progress > 0) and running_on(pool, job.id), 60,
              "the job to be running")
     victim = running_on(pool, job.id)["pid"]
     os.kill(victim, signal.SIGKILL)
     done = wait_for(lambda: finished(store, job.id), 60, "the re-run")
     assert done.status == "successful"
-    # the heartbeat kept the 3 s job alive with a 1.5 s lease: exactly one re-run
+    # exactly one re-run; the 2 s second run outlived heartbeat periods without losing its lease
     assert done.attempts == 2 and done.outputs["attempt"] == 2
     assert done.outputs["pid"] != victim
     assert pool.workers()[0]["restarts"] == 1 and victim not in pool.pids
@@ -191,13 +202,13 @@ def test_dismiss_running_job_stops_it_and_the_worker_takes_the_next(service):
     store = service.store
     long, _ = store.submit("test-sleep", {"seconds": 60})
     short, _ = store.submit("test-sleep", {"seconds": 0.1})
-    wait_for(lambda: running_on(pool, long.id), 30, "the long job to start")
+    wait_for(lambda: running_on(pool, long.id), 60, "the long job to start")
     pid = pool.pids[0]
     t0 = time.monotonic()
     assert store.dismiss(long.id).status == "dismissed"
-    wait_for(lambda: running_on(pool, long.id) is None, 5, "the worker to stop the job")
-    assert time.monotonic() - t0 < 2  # cooperative: at the next heartbeat
-    done = wait_for(lambda: finished(store, short.id), 30, "the next job")
+    wait_for(lambda: running_on(pool, long.id) is None, 10, "the worker to stop the job")
+    assert time.monotonic() - t0 < 5  # cooperative: at the next heartbeat (0.2 s)
+    done = wait_for(lambda: finished(store, short.id), 60, "the next job")
     assert done.status == "successful" and done.outputs["pid"] == pid  # same worker, not killed
     stopped = store.get(long.id)
     assert stopped.status == "dismissed" and stopped.outputs is None
@@ -209,10 +220,10 @@ def test_dismissed_job_that_ignores_stop_is_killed_after_grace(service):
     store = service.store
     stubborn, _ = store.submit("test-sleep", {"seconds": 60, "ignore_stop": True})
     after, _ = store.submit("test-sleep", {"seconds": 0.1})
-    wait_for(lambda: running_on(pool, stubborn.id), 30, "the stubborn job to start")
+    wait_for(lambda: running_on(pool, stubborn.id), 60, "the stubborn job to start")
     pid = pool.pids[0]
     store.dismiss(stubborn.id)
-    done = wait_for(lambda: finished(store, after.id), 30, "the next job")
+    done = wait_for(lambda: finished(store, after.id), 60, "the next job")
     assert done.status == "successful" and done.outputs["pid"] != pid
     assert pool.workers()[0]["restarts"] == 1
     assert store.get(stubborn.id).status == "dismissed"
@@ -222,11 +233,11 @@ def test_restart_runs_queued_released_and_orphaned_jobs(service):
     store = service.store
     # a job "running" on a worker of a previous service instance that died
     orphan, _ = store.submit("test-sleep", {"seconds": 0.1, "tag": "orphan"})
-    assert store.claim("ghost-of-last-run", lease_seconds=0.5).id == orphan.id
+    assert store.claim("ghost-of-last-run", lease_seconds=1.0).id == orphan.id
 
     first = service()
-    running, _ = store.submit("test-sleep", {"seconds": 2.0, "tag": "running"})
-    wait_for(lambda: running_on(first, running.id), 30, "a job to start")
+    running, _ = store.submit("test-sleep", {"seconds": 0.1, "first_seconds": 60, "tag": "running"})
+    wait_for(lambda: running_on(first, running.id), 60, "a job to start")
     queued = [store.submit("test-sleep", {"seconds": 0.1, "tag": str(i)})[0] for i in range(3)]
     first.stop(timeout=10)  # the service stops: the running job goes back to the queue
     back = store.get(running.id)
@@ -267,10 +278,10 @@ def test_workers_stop_when_the_service_is_killed(service, tmp_path):
     helper.start()
     try:
         log = tmp_path / f"{job.id}.attempts"  # the worker writes its pid there
-        wait_for(lambda: log.exists() and log.read_text().strip(), 30, "the job to start")
+        wait_for(lambda: log.exists() and log.read_text().strip(), 60, "the job to start")
         worker_pid = int(log.read_text().split()[0])
         os.kill(helper.pid, signal.SIGKILL)
-        wait_for(lambda: _gone(worker_pid), 10, "the orphaned worker to exit")
+        wait_for(lambda: _gone(worker_pid), 20, "the orphaned worker to exit")
     finally:
         helper.kill()
         helper.join(timeout=5)

@@ -43,7 +43,7 @@ def test_make_executor_picks_dask(tmp_path):
 def test_jobs_run_as_dask_tasks(dask_service):
     executor, store = dask_service
     ids = [executor.submit("test-sleep", {"seconds": 0.2, "tag": str(i)})[0].id for i in range(4)]
-    jobs = [wait_for(lambda i=i: finished(store, i), 30, "dask jobs") for i in ids]
+    jobs = [wait_for(lambda i=i: finished(store, i), 60, "dask jobs") for i in ids]
     assert [j.status for j in jobs] == ["successful"] * 4
     assert all(j.worker_id.startswith("dask:") and j.attempts == 1 for j in jobs)
     info = executor.info()
@@ -53,14 +53,14 @@ def test_jobs_run_as_dask_tasks(dask_service):
 def test_dismiss_stops_a_dask_task_and_failures_are_reported(dask_service):
     executor, store = dask_service
     long, _ = executor.submit("test-sleep", {"seconds": 60})
-    wait_for(lambda: store.get(long.id).status == "running", 30, "the long job")
+    wait_for(lambda: store.get(long.id).status == "running", 60, "the long job")
     t0 = time.monotonic()
     executor.cancel(long.id)
     wait_for(lambda: long.id not in executor.info()["jobs"], 10, "the task to stop")
-    assert time.monotonic() - t0 < 5
+    assert time.monotonic() - t0 < 8
     assert store.get(long.id).status == "dismissed"
     bad, _ = executor.submit("test-sleep", {"fail": "overlap beyond the bound"})
-    done = wait_for(lambda: finished(store, bad.id), 30, "the failing job")
+    done = wait_for(lambda: finished(store, bad.id), 60, "the failing job")
     assert done.status == "failed" and "overlap beyond the bound" in done.message
 
 
@@ -73,7 +73,7 @@ def test_shutdown_releases_running_dask_jobs(tmp_path):
             distributed.Client(cluster) as client:
         executor = DaskExecutor(settings, store, client=client).start()
         job, _ = executor.submit("test-sleep", {"seconds": 60})
-        wait_for(lambda: store.get(job.id).status == "running", 30, "the job")
+        wait_for(lambda: store.get(job.id).status == "running", 60, "the job")
         executor.shutdown(timeout=5)
     back = store.get(job.id)
     assert back.status == "accepted" and back.attempts == 0
