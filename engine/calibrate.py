@@ -62,11 +62,23 @@ COEFFICIENTS = {"winterwerp": ("k_A", "k_B"), "kuprenas": ("k_A", "k_B"), "paper
 
 
 def shared_data_dir() -> Path:
-    """``<repo>/../shared/data`` (or $FLOCLAB_SHARED_DATA when set)."""
+    """Where the shared laboratory data lives.
+
+    $FLOCLAB_SHARED_DATA when set; else ``<repo>/../shared/data`` seen from
+    this file (an editable install) or from the working directory (a
+    regular install run from the repository, as CI and the README do);
+    else the first candidate, for the error message.
+    """
     env = os.environ.get("FLOCLAB_SHARED_DATA")
     if env:
         return Path(env)
-    return Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+    candidates = [Path(__file__).resolve().parent.parent.parent / "shared" / "data",
+                  Path.cwd().resolve().parent / "shared" / "data",
+                  Path.cwd().resolve() / "shared" / "data"]
+    for folder in candidates:
+        if (folder / LAB_FILE).is_file():
+            return folder
+    return candidates[0]
 
 
 def load_lab_series(path: str | Path | None = None) -> dict:
