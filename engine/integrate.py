@@ -102,14 +102,15 @@ STATUS_CAPACITY = 3
 
 
 @njit(cache=True)
-def pair_forces(x, u, w, F, T, start, nbr, shift, spring, uin,
+def pair_forces(x, u, w, F, T, start, nbr, shift, spring, kn_pair,
                 lub_i, lub_j, lub_n, lub_fac, prm, do_contact, do_friction,
                 do_lub, do_coh, info, stats):
     """Pair forces and torques of the current state into F (N,2), T (N,).
 
     Also fills the list of lubricated pairs (lub_i, lub_j, lub_n, lub_fac)
     used by the exact normal-lubrication sweeps, advances the tangential
-    springs by dt, starts and ends contacts. Returns the number of lubricated
+    springs by dt, starts and ends contacts (kn_pair[k] holds the Hertz
+    stiffness of pair k's current contact, 0 when not in contact). Returns the number of lubricated
     pairs, or -1 with info[I_STATUS] set when an overlap exceeds the bound.
     stats[0] keeps the largest overlap seen (absolute).
     """
@@ -163,8 +164,8 @@ def pair_forces(x, u, w, F, T, start, nbr, shift, spring, uin,
             dy = x[j, 1] - yi + shift[k, 1]
             d2 = dx * dx + dy * dy
             if d2 >= r_int2:
-                if uin[k] != 0.0:
-                    uin[k] = 0.0
+                if kn_pair[k] != 0.0:
+                    kn_pair[k] = 0.0
                     spring[k] = 0.0
                 continue
             d = math.sqrt(d2)
@@ -190,12 +191,13 @@ def pair_forces(x, u, w, F, T, start, nbr, shift, spring, uin,
                         info[I_P2] = j
                         stats[0] = max_delta
                         return -1
-                    if uin[k] == 0.0:
-                        # first step of this contact: the approach speed sets
-                        # the stiffness for the contact's life (floored)
-                        uin[k] = gn if gn > u_floor else u_floor
+                    kn = kn_pair[k]
+                    if kn == 0.0:
+                        # first step of this contact: the approach speed u_in
+                        # (floored) sets the stiffness for the contact's life
+                        kn = kn_coef / math.sqrt(gn if gn > u_floor else u_floor)
+                        kn_pair[k] = kn
                         spring[k] = 0.0
-                    kn = kn_coef / math.sqrt(uin[k])
                     fnc = hertz_normal(delta, gn, kn, d_n)
                     fn -= fnc
                     if do_friction:
@@ -210,8 +212,8 @@ def pair_forces(x, u, w, F, T, start, nbr, shift, spring, uin,
                 if do_coh:
                     fn += coh_contact
             else:
-                if uin[k] != 0.0:
-                    uin[k] = 0.0
+                if kn_pair[k] != 0.0:
+                    kn_pair[k] = 0.0
                     spring[k] = 0.0
                 if do_lub and zeta <= h:
                     ft += lubrication_tangential(zeta, gt, wt, half_m_over_st, D, k2_slope)
@@ -281,7 +283,7 @@ def kick(u, w, F, T, a_m, a_i):
 
 
 @njit(cache=True)
-def advance(n_steps, x, u, w, uf, F, T, x_ref, start, nbr, shift, spring, uin,
+def advance(n_steps, x, u, w, uf, F, T, x_ref, start, nbr, shift, spring, kn_pair,
             lub_i, lub_j, lub_n, lub_fac, prm, do_contact, do_friction, do_lub,
             do_coh, info, stats):
     """Advance the state by n_steps complete steps (in place).
@@ -335,7 +337,7 @@ def advance(n_steps, x, u, w, uf, F, T, x_ref, start, nbr, shift, spring, uin,
                     info[I_P1] = i
                     info[I_STEPS] = step + 1
                     return
-            got = rebuild_list(x, Lx, Ly, rc_list, start, nbr, shift, spring, uin, n_pairs)
+            got = rebuild_list(x, Lx, Ly, rc_list, start, nbr, shift, spring, kn_pair, n_pairs)
             if got < 0:
                 info[I_STATUS] = STATUS_CAPACITY
                 info[I_P1] = -got
@@ -345,7 +347,7 @@ def advance(n_steps, x, u, w, uf, F, T, x_ref, start, nbr, shift, spring, uin,
             info[I_N_PAIRS] = n_pairs
             info[I_REBUILDS] += 1
             x_ref[:, :] = x
-        n_lub = pair_forces(x, u, w, F, T, start, nbr, shift, spring, uin,
+        n_lub = pair_forces(x, u, w, F, T, start, nbr, shift, spring, kn_pair,
                             lub_i, lub_j, lub_n, lub_fac, prm, do_contact,
                             do_friction, do_lub, do_coh, info, stats)
         if n_lub < 0:

@@ -12,9 +12,10 @@ when the box holds at least 3 cells per side and N is large enough for cells
 to pay; otherwise all pairs are tested (O(N^2), cheaper for a few particles
 and the only choice when cells would alias their periodic images).
 
-Per-pair contact state (the tangential spring and the approach speed u_in of
-the current contact; u_in = 0 means "not in contact") lives in arrays aligned
-with nbr and is carried over to the new list at each rebuild.
+Per-pair contact state (the tangential spring and the Hertz stiffness kn of
+the current contact, set from its approach speed u_in; kn = 0 means "not in
+contact") lives in arrays aligned with nbr and is carried over to the new
+list at each rebuild.
 """
 
 from __future__ import annotations
@@ -108,10 +109,10 @@ def build_verlet(x, Lx, Ly, rc, start, nbr, shift):
 
 
 @njit(cache=True)
-def carry_contacts(old_start, old_nbr, old_spring, old_uin, start, nbr, spring, uin):
+def carry_contacts(old_start, old_nbr, old_spring, old_kn, start, nbr, spring, kn):
     """Copy contact state of pairs present in both lists (old -> new).
 
-    Pairs absent from the old list start with no contact (u_in = 0).
+    Pairs absent from the old list start with no contact (kn = 0).
     Segments are short (a handful of partners), so a linear search is cheap.
     """
     n = len(start) - 1
@@ -120,17 +121,17 @@ def carry_contacts(old_start, old_nbr, old_spring, old_uin, start, nbr, spring, 
         a1 = old_start[i + 1]
         for k in range(start[i], start[i + 1]):
             spring[k] = 0.0
-            uin[k] = 0.0
+            kn[k] = 0.0
             j = nbr[k]
             for q in range(a0, a1):
                 if old_nbr[q] == j:
                     spring[k] = old_spring[q]
-                    uin[k] = old_uin[q]
+                    kn[k] = old_kn[q]
                     break
 
 
 @njit(cache=True)
-def rebuild_list(x, Lx, Ly, rc, start, nbr, shift, spring, uin, n_pairs):
+def rebuild_list(x, Lx, Ly, rc, start, nbr, shift, spring, kn, n_pairs):
     """Wrap x, rebuild the half list in place and carry the contact state.
 
     Returns the new number of pairs, or -need when the arrays (capacity M =
@@ -143,7 +144,7 @@ def rebuild_list(x, Lx, Ly, rc, start, nbr, shift, spring, uin, n_pairs):
     old_nbr = nbr[:n_pairs].copy()
     old_shift = shift[:n_pairs].copy()
     old_spring = spring[:n_pairs].copy()
-    old_uin = uin[:n_pairs].copy()
+    old_kn = kn[:n_pairs].copy()
     wrap_positions(x, Lx, Ly)
     need = build_verlet(x, Lx, Ly, rc, start, nbr, shift)
     if need > nbr.shape[0]:
@@ -151,7 +152,7 @@ def rebuild_list(x, Lx, Ly, rc, start, nbr, shift, spring, uin, n_pairs):
         nbr[:n_pairs] = old_nbr
         shift[:n_pairs] = old_shift
         return -need
-    carry_contacts(old_start, old_nbr, old_spring, old_uin, start, nbr, spring, uin)
+    carry_contacts(old_start, old_nbr, old_spring, old_kn, start, nbr, spring, kn)
     return need
 
 
@@ -164,14 +165,14 @@ class VerletList:
         self.nbr = np.zeros(cap, np.int64)
         self.shift = np.zeros((cap, 2))
         self.spring = np.zeros(cap)
-        self.uin = np.zeros(cap)
+        self.kn = np.zeros(cap)
         self.n_pairs = 0
 
     def grow(self, need: int) -> None:
         """Enlarge capacity to hold at least need pairs, keeping current pairs."""
         cap = int(need * 1.5) + 16
         for name, shape in (("nbr", (cap,)), ("shift", (cap, 2)),
-                            ("spring", (cap,)), ("uin", (cap,))):
+                            ("spring", (cap,)), ("kn", (cap,))):
             old = getattr(self, name)
             new = np.zeros(shape, old.dtype)
             new[: self.n_pairs] = old[: self.n_pairs]
@@ -181,7 +182,7 @@ class VerletList:
         """Wrap x in place and rebuild, growing the arrays as needed."""
         while True:
             got = rebuild_list(x, Lx, Ly, rc, self.start, self.nbr, self.shift,
-                               self.spring, self.uin, self.n_pairs)
+                               self.spring, self.kn, self.n_pairs)
             if got >= 0:
                 self.n_pairs = got
                 return

@@ -35,7 +35,7 @@ CHUNK_PARTICLE_STEPS = 4_000_000
 
 
 @njit(cache=True)
-def force_components(i, x, u, w, uf, start, nbr, shift, spring, uin, prm,
+def force_components(i, x, u, w, uf, start, nbr, shift, spring, kn_pair, prm,
                      do_contact, do_friction, do_lub, do_coh, out):
     """Every force on particle i at the current state, by component.
 
@@ -71,9 +71,8 @@ def force_components(i, x, u, w, uf, start, nbr, shift, spring, uin, prm,
             wt = R * (w[a] + w[b])
             sign = 1.0 if a == i else -1.0  # components computed as force on a
             if zeta <= prm[ig.P_ZETA_MIN]:
-                if do_contact and uin[k] > 0.0:
-                    kn = prm[ig.P_KN] / math.sqrt(uin[k])
-                    fnc = hertz_normal(prm[ig.P_ZETA_MIN] - zeta, gn, kn, prm[ig.P_DN])
+                if do_contact and kn_pair[k] > 0.0:
+                    fnc = hertz_normal(prm[ig.P_ZETA_MIN] - zeta, gn, kn_pair[k], prm[ig.P_DN])
                     ft = 0.0
                     if do_friction:
                         ft = -(prm[ig.P_KT] * spring[k] + prm[ig.P_DT_DAMP] * (gt + wt))
@@ -141,7 +140,7 @@ class _State:
 
     def _lists(self):
         nl = self.nl
-        return (nl.start, nl.nbr, nl.shift, nl.spring, nl.uin,
+        return (nl.start, nl.nbr, nl.shift, nl.spring, nl.kn,
                 self.lub_i, self.lub_j, self.lub_n, self.lub_fac)
 
     def advance(self, n_steps: int) -> int:
@@ -165,7 +164,7 @@ class _State:
         out = np.zeros((len(FORCE_COMPONENTS), 2))
         nl = self.nl
         force_components(i, self.x, self.u, self.w, self.uf, nl.start, nl.nbr, nl.shift,
-                         nl.spring, nl.uin, self.prm, *self.flags, out)
+                         nl.spring, nl.kn, self.prm, *self.flags, out)
         return out
 
     def gap(self) -> float:

@@ -33,7 +33,7 @@ def pair_state(scene: Scene, x, u=None, w=None):
 def eval_pair_forces(st) -> int:
     nl = st["nl"]
     return ig.pair_forces(st["x"], st["u"], st["w"], st["F"], st["T"], nl.start, nl.nbr,
-                          nl.shift, nl.spring, nl.uin, *st["lub"], st["prm"], *st["flags"],
+                          nl.shift, nl.spring, nl.kn, *st["lub"], st["prm"], *st["flags"],
                           st["info"], st["stats"])
 
 
