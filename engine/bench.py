@@ -24,8 +24,6 @@ import platform
 import statistics
 import time
 
-from .runner import simulate, warm_up
-from .scene import Scene
 
 CASES = {
     "N=50 (D=0.1)": dict(N=50, D=0.1, St=0.1, Co=5e-4, t_end=20.0),
@@ -35,19 +33,41 @@ CASES = {
 PAPER_RUN = dict(N=50, D=0.1, St=0.1, Co=5e-4, t_end=200.0)
 
 
-def _time(scene: Scene) -> tuple[float, float, dict]:
+def _time(scene) -> tuple[float, float, dict]:
+    from .runner import simulate
+
     t0 = time.perf_counter()
     r = simulate(scene)
     wall = time.perf_counter() - t0
     return wall, scene.n_particles * r.stats["steps"] / wall, r.stats
 
 
-def run(repeat: int = 3, quick: bool = False) -> dict:
+def cold_compile_seconds() -> float:
+    """Seconds to compile every kernel from scratch, in a fresh process with an
+    empty numba cache (what the first run after an install pays)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        code = "from floclab.engine.runner import warm_up; print(warm_up())"
+        out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                             capture_output=True, text=True, timeout=600)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
+def run(repeat: int = 3, quick: bool = False, cold_compile: bool = True) -> dict:
     """Measure and return the figures (see module docstring)."""
+    from .runner import warm_up
+    from .scene import Scene
+
+    cold = cold_compile_seconds() if cold_compile else None
     compile_s = warm_up()
     out: dict = {
         "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(),
                     "processor": platform.processor() or platform.machine()},
+        "cold_compile_seconds": cold,
         "compile_or_cache_load_seconds": compile_s,
         "repeat": repeat,
         "cases": {},
@@ -80,8 +100,10 @@ def run(repeat: int = 3, quick: bool = False) -> dict:
 
 
 def format_table(res: dict) -> str:
-    lines = [f"compile / cache load: {res['compile_or_cache_load_seconds']:.2f} s "
-             f"(excluded below); medians of {res['repeat']} runs, one core"]
+    cold = res.get("cold_compile_seconds")
+    lines = [(f"compilation from scratch: {cold:.1f} s; " if cold is not None else "")
+             + f"load from numba's cache: {res['compile_or_cache_load_seconds']:.2f} s "
+             f"(both excluded below); medians of {res['repeat']} runs, one core"]
     lines.append(f"{'case':28s} {'N':>6s} {'steps':>8s} {'Mparticle-steps/s':>18s} {'wall s':>8s}")
     for name, c in res["cases"].items():
         lines.append(f"{name:28s} {c['N']:6d} {c['steps']:8d} "
@@ -97,10 +119,12 @@ def format_table(res: dict) -> str:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per case (median)")
     parser.add_argument("--quick", action="store_true", help="runs 10x shorter (smoke test)")
+    parser.add_argument("--no-cold", action="store_true",
+                        help="skip timing a from-scratch compilation (~10-20 s)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
 def main(args: argparse.Namespace) -> int:
-    res = run(repeat=args.repeat, quick=args.quick)
+    res = run(repeat=args.repeat, quick=args.quick, cold_compile=not args.no_cold)
     print(json.dumps(res, indent=2) if args.json else format_table(res))
     return 0

@@ -18,7 +18,6 @@ import time
 
 import numpy as np
 
-from . import calibrate, laws
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -50,6 +49,7 @@ def _inputs(n: int, seed: int) -> dict:
 
 def run(args=None, as_json: bool = False, **kwargs) -> dict:
     """Run the benchmark; ``args`` an argparse Namespace, or keyword arguments."""
+    from . import calibrate, laws  # lazily: `floclab --help` should not load scipy
     opts = {"points": 1_000_000, "repeat": 3, "model": "paper", "seed": 0}
     if args is not None:
         opts.update({k: getattr(args, k) for k in opts if hasattr(args, k)})

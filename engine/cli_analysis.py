@@ -26,7 +26,6 @@ from typing import Sequence, TextIO
 
 from pydantic import ValidationError
 
-from . import analysis, calibrate, laws, plots
 
 
 def register(subparsers) -> None:
@@ -110,6 +109,7 @@ def _table(rows: Sequence[tuple[str, object]], out: TextIO) -> None:
 # ------------------------------------------------------------------- analyze
 def analyze_results(results, names=None, *, as_json=False, plot_dir=None, out=sys.stdout) -> dict:
     """Summaries (and ensemble for several) of Result objects; prints, plots, returns."""
+    from . import analysis, plots  # lazily: scipy and matplotlib are slow to import
     names = names or [f"run{i}" for i in range(len(results))]
     summaries = [analysis.summarize(r) for r in results]
     report = {"runs": dict(zip(names, summaries))}
@@ -227,6 +227,7 @@ def _predict_remote(url: str, body: dict) -> dict:
 
 
 def cmd_predict(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) -> int:
+    from . import laws, plots  # lazily: scipy and matplotlib are slow to import
     try:
         body = predict_body(args)
         if args.server:
@@ -267,6 +268,7 @@ def cmd_predict(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) ->
 # ----------------------------------------------------------------- calibrate
 def calibration_requests(args) -> list[dict]:
     """CalibrationRequest dicts described by the calibrate flags."""
+    from . import calibrate  # lazily: scipy and matplotlib are slow to import
     models = ["winterwerp", "kuprenas", "paper"] if args.model == "all" else [args.model]
     base: dict = {"loss": args.loss}
     for flag, key in (("G", "G"), ("c", "c"), ("D_p", "D_p"), ("rho_p", "rho_p"), ("n_f", "n_f"),
@@ -284,6 +286,7 @@ def calibration_requests(args) -> list[dict]:
 
 
 def cmd_calibrate(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) -> int:
+    from . import calibrate, plots  # lazily: scipy and matplotlib are slow to import
     try:
         results = [calibrate.calibrate(req) for req in calibration_requests(args)]
     except (ValueError, OSError, ValidationError, RuntimeError) as err:

@@ -217,7 +217,9 @@ class Scene(BaseModel):
 
     @property
     def steps_per_sample(self) -> int:
-        return max(1, int(round(self.sample_interval / self.time_step)))
+        # never sample more coarsely than the run is long
+        interval = min(self.sample_interval, self.t_end)
+        return max(1, int(round(interval / self.time_step)))
 
     @property
     def n_samples(self) -> int:

@@ -102,3 +102,10 @@ def test_progress_is_reported_and_stop_ends_the_run_early():
     assert fr == sorted(fr) and 0 < fr[-1] < 1
     full = simulate(s.model_copy(update={"t_end": 1.0}), progress=lambda f, t: seen.append((f, t)))
     assert full.completed and seen[-1][0] == pytest.approx(1.0)
+
+
+def test_a_run_shorter_than_the_output_interval_stops_at_t_end():
+    s = Scene(N=5, t_end=0.1, output_interval=0.5)
+    r = simulate(s)
+    assert r.t[-1] == pytest.approx(0.1, rel=1e-9)
+    assert r.stats["steps"] == round(0.1 / s.time_step)
