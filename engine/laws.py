@@ -40,6 +40,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from . import units
+from .scene import TABLE1_RANGES
 
 #: regressors of every power law, in order; "W1" stands for (W + 1)
 INPUTS = ("St", "Co", "D", "phi", "rho_s", "W1")
@@ -47,15 +48,6 @@ INPUTS = ("St", "Co", "D", "phi", "rho_s", "W1")
 ST_SWITCH = 0.7
 #: fitting-deviation band of the paper (+-30 %)
 DEVIATION_BAND = 0.3
-#: the parameter ranges of the paper's Table 1 (extrapolation warnings)
-TABLE1_RANGES = {
-    "D": (0.04, 0.1),
-    "phi": (0.0042, 0.0916),
-    "rho_s": (1.0, 3.0),
-    "W": (0.0, 2.0),
-    "St": (0.01, 9.0),
-    "Co": (0.00015, 0.025),
-}
 
 
 class PowerLaw(BaseModel):

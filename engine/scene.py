@@ -44,6 +44,17 @@ ZETA_MIN_OVER_D = 0.0015
 LUB_RANGE_OVER_D = 0.1  # h
 COH_RANGE_OVER_D = 0.05  # lambda = h / 2
 
+#: The paper's Table 1 ranges (Zhao et al. 2020) of the dimensionless inputs:
+#: sweeps sample them, predictions warn outside them.
+TABLE1_RANGES: dict[str, tuple[float, float]] = {
+    "D": (0.04, 0.1),
+    "phi": (0.0042, 0.0916),
+    "rho_s": (1.0, 3.0),
+    "W": (0.0, 2.0),
+    "St": (0.01, 9.0),
+    "Co": (0.00015, 0.025),
+}
+
 #: default contact duration, as a fraction of D
 TC_OVER_D = 0.04
 

@@ -27,17 +27,10 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .scene import Scene
+from .scene import TABLE1_RANGES, Scene
 
 #: The paper's Table 1 ranges (Zhao et al. 2020) of the dimensionless inputs.
-PAPER_RANGES: dict[str, tuple[float, float]] = {
-    "D": (0.04, 0.1),
-    "phi": (0.0042, 0.0916),
-    "rho_s": (1.0, 3.0),
-    "W": (0.0, 2.0),
-    "St": (0.01, 9.0),
-    "Co": (0.00015, 0.025),
-}
+PAPER_RANGES: dict[str, tuple[float, float]] = TABLE1_RANGES
 
 #: Parameters sampled in log space by default (they span decades).
 DEFAULT_LOG = {"St": True, "Co": True, "phi": True}
