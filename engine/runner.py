@@ -115,6 +115,8 @@ class _State:
         self.uf = np.zeros((n, 2))
         self.F = np.zeros((n, 2))
         self.T = np.zeros(n)
+        self.sin_pi = np.zeros(2 * n)  # scratch of the flow evaluation
+        self.cos_pi = np.zeros(2 * n)
         cap = scene.pair_capacity
         self.nl = VerletList(n)
         self.nl.grow(cap)
@@ -146,7 +148,8 @@ class _State:
     def advance(self, n_steps: int) -> int:
         nl = self.nl
         ig.advance(n_steps, self.x, self.u, self.w, self.uf, self.F, self.T, self.x_ref,
-                   *self._lists(), self.prm, *self.flags, self.info, self.stats)
+                   self.sin_pi, self.cos_pi, *self._lists(), self.prm, *self.flags,
+                   self.info, self.stats)
         return int(self.info[ig.I_STEPS])
 
     def labels(self) -> tuple[np.ndarray, int]:
