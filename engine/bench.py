@@ -5,7 +5,7 @@ kernels are compiled (or loaded from numba's on-disk cache); the compile /
 load time is reported on its own. Scenes (all terms on: contact with
 friction, lubrication, cohesion, drag, gravity where W > 0):
 
-* N = 50, D = 0.1 (the paper's case), t = 20;
+* N = 50, D = 0.1 (the paper's case), t = 40;
 * N ~ 440: D = 0.04, phi = 0.09, t = 4;
 * N = 10 000, D = 0.01, t = 0.4;
 * one complete paper run: N = 50, D = 0.1, St = 0.1, Co = 5e-4, t_end = 200.
@@ -26,7 +26,7 @@ import time
 
 
 CASES = {
-    "N=50 (D=0.1)": dict(N=50, D=0.1, St=0.1, Co=5e-4, t_end=20.0),
+    "N=50 (D=0.1)": dict(N=50, D=0.1, St=0.1, Co=5e-4, t_end=40.0),
     "N~440 (D=0.04, phi=0.09)": dict(D=0.04, phi=0.09, St=0.1, Co=5e-4, t_end=4.0),
     "N=10000 (D=0.01)": dict(N=10_000, D=0.01, St=0.1, Co=5e-4, t_end=0.4),
 }

@@ -122,12 +122,16 @@ def run_summary(result) -> dict:
     return out
 
 
-def cmd_study_tc(args: argparse.Namespace) -> int:
-    from .studies import contact_time_study, format_contact_time_study
+def cmd_study(args: argparse.Namespace) -> int:
+    from . import studies
 
-    res = contact_time_study(seeds=args.seeds, t_end=args.t_end,
-                             tc_over_d=tuple(args.tc_over_d))
-    print(json.dumps(res, indent=2) if args.json else format_contact_time_study(res))
+    if args.study == "tc":
+        res = studies.contact_time_study(seeds=args.seeds, t_end=args.t_end,
+                                         tc_over_d=tuple(args.tc_over_d))
+    else:
+        res = studies.time_step_study(seeds=args.seeds, t_end=args.t_end,
+                                      substeps=tuple(args.substeps))
+    print(json.dumps(res, indent=2) if args.json else studies.format_study(res))
     return 0
 
 
@@ -145,8 +149,11 @@ def register(subparsers) -> None:
     study = subparsers.add_parser("study", help="numerical studies of the engine")
     which = study.add_subparsers(dest="study", required=True)
     tc = which.add_parser("tc", help="convergence of N_f,min and b in the contact time T_c")
-    tc.add_argument("--seeds", type=int, default=5)
-    tc.add_argument("--t-end", type=float, default=100.0)
     tc.add_argument("--tc-over-d", type=float, nargs="+", default=[0.16, 0.08, 0.04, 0.02])
-    tc.add_argument("--json", action="store_true")
-    tc.set_defaults(func=cmd_study_tc)
+    dt = which.add_parser("dt", help="convergence of N_f,min and b in the time step (T_c fixed)")
+    dt.add_argument("--substeps", type=int, nargs="+", default=[5, 10, 20, 40])
+    for p in (tc, dt):
+        p.add_argument("--seeds", type=int, default=5)
+        p.add_argument("--t-end", type=float, default=100.0)
+        p.add_argument("--json", action="store_true")
+        p.set_defaults(func=cmd_study)

@@ -11,11 +11,13 @@ reason in the message (pydantic's ValidationError lists ``loc`` and ``msg``).
 Decisions the SPEC leaves open are made and documented here:
 
 * ``T_c`` (contact duration) defaults to 0.04 D (4e-3 for the paper's
-  D = 0.1) and ``dt = T_c / substeps`` with ``substeps = 20``. Why scale with
+  D = 0.1) and ``dt = T_c / substeps`` with ``substeps = 10``. Why scale with
   D: an impact at relative speed v peaks at overlap ~0.34 v T_c (Hertz with
   the Ray et al. stiffness), so T_c = 0.04 D keeps it near 1.4 % of D at
-  v = 1, whatever D. The observables' convergence in T_c is in the README
-  ("Numerics") and `floclab study tc`.
+  v = 1, whatever D. Ten steps per collision reproduce e_n = 0.97 within
+  0.1 % and T_c within 0.6 %; the observables (N_f,min, b) do not change
+  between 5 and 40 steps per collision nor between T_c = 0.02 D and 0.16 D
+  (README "Numerics", `floclab study dt` and `floclab study tc`).
 * The approach speed ``u_in`` that sets the Hertz stiffness has a floor
   (``u_in_floor``, default: the speed a pair gains when cohesion pulls it
   across its whole range, sqrt(4 Co lambda / (3 m_e)), and never below 1e-3):
@@ -102,7 +104,7 @@ class Scene(BaseModel):
     T_c: float | None = Field(
         None, gt=0, description="contact duration (default TC_OVER_D * D = 0.04 D)"
     )
-    substeps: int = Field(20, ge=4, le=10_000, description="time steps per T_c")
+    substeps: int = Field(10, ge=4, le=10_000, description="time steps per T_c")
     dt: float | None = Field(None, gt=0, description="time step (default T_c/substeps)")
     output_interval: float | None = Field(
         None, gt=0, description="sampling interval (default 0.5; 0.01 for binary)"
