@@ -30,7 +30,7 @@ def _crossing(t, gap, a, b, level):
 
 @pytest.mark.parametrize("v", [0.05, 0.2, 1.0])
 def test_head_on_collision_restitution_and_duration(v):
-    """e_n = 0.97 within 1 %, duration T_c within 5 %, at the default dt = T_c/20."""
+    """e_n = 0.97 within 1 %, duration T_c within 5 %, at the default dt = T_c/10."""
     scene, res = _collide(contact_only(), v)
     zmin = scene.zeta_min
     inside = np.flatnonzero(res.gap <= zmin)

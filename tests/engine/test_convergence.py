@@ -48,5 +48,6 @@ def test_full_model_converges_at_first_order():
     crossing depends on where it falls within a step."""
     rms, order = _errors(dict(St=0.05, Co=2e-3), _initials(6))
     assert order > 0.8, (rms, order)
-    # at the default substeps = 20 the position error is below 1e-4 D
-    assert rms[1] < 1e-5, rms
+    # at the default substeps = 10 the position error is below 1e-4 D
+    assert SUBSTEPS[0] == Scene.model_fields["substeps"].default
+    assert rms[0] < 1e-5, rms
