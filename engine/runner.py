@@ -20,7 +20,7 @@ from numba import njit
 from . import integrate as ig
 from .errors import SimulationError
 from .flocs import bond_distance, label_from_pairs
-from .flow import cellular_velocity, cellular_velocity_field
+from .flow import cellular_velocity_field
 from .forces import cohesion, hertz_normal, lubrication_normal, lubrication_tangential
 from .neighbors import VerletList
 from .placement import initial_positions
@@ -146,7 +146,6 @@ class _State:
                 self.lub_i, self.lub_j, self.lub_n, self.lub_fac)
 
     def advance(self, n_steps: int) -> int:
-        nl = self.nl
         ig.advance(n_steps, self.x, self.u, self.w, self.uf, self.F, self.T, self.x_ref,
                    self.sin_pi, self.cos_pi, *self._lists(), self.prm, *self.flags,
                    self.info, self.stats)

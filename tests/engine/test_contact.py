@@ -1,6 +1,5 @@
 """Contact model: restitution, duration, Coulomb limit, rolling sign convention."""
 
-import math
 
 import numpy as np
 import pytest

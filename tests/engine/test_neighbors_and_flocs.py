@@ -93,7 +93,6 @@ def test_pair_across_the_boundary_behaves_as_in_the_middle():
     u0 = [[0.2, 0.05], [-0.2, 0.0]]
     ra = simulate(scene, initial=InitialState(across, u0))
     rb = simulate(scene, initial=InitialState(middle, u0))
-    L = np.array([4.0, 4.0])
     dx = ra.positions - rb.positions
     dx -= 2.0 * np.round(dx / 2.0)  # equal modulo the flow period
     assert np.abs(dx).max() < 1e-10

@@ -95,9 +95,9 @@ def test_implicit_normal_lubrication_matches_the_force_for_a_short_step():
     assert abs(dg_lub) > 0.1 * abs(dg_drag)  # the test does see the lubrication
 
 
-def test_pair_forces_conserve_momentum_and_torques_match():
-    """Random dense configuration, all terms on: sum F = 0 to round-off, T_i = T_j
-    for every pair, and the angular-momentum defect equals -zeta f_t per pair."""
+def test_pair_forces_conserve_momentum():
+    """Random dense configuration, all terms on (contacts with spring history,
+    lubrication, cohesion): sum F = 0 to round-off."""
     scene = Scene(N=60, D=D, Co=5e-3, St=0.05)
     rng = np.random.default_rng(3)
     # a clump: particles on a jittered lattice with spacing ~ D (gaps in all ranges)
@@ -110,12 +110,11 @@ def test_pair_forces_conserve_momentum_and_torques_match():
     eval_pair_forces(st)
     n_lub = eval_pair_forces(st)
     assert n_lub > 5
-    F, T = st["F"], st["T"]
+    F = st["F"]
     scale = np.abs(F).max()
     assert scale > 0
     assert np.abs(F.sum(0)).max() < 1e-13 * scale * len(x)
-    # every pair gives both particles the same torque R f_t, so the torques can
-    # only sum to zero if the tangential forces do: check the pair identity below
+    # torques are checked pair by pair in the next test
 
 
 @pytest.mark.parametrize("zeta_over_D", [-0.001, 0.01, 0.05])
