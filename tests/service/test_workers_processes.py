@@ -175,7 +175,8 @@ def test_check_limits(settings):
     assert (err.value.limit, err.value.value, err.value.maximum) == ("max_particles", 51, 50)
     with pytest.raises(LimitError) as err:
         check_limits("simulate", Scene(N=5, t_end=10.0), small)
-    assert err.value.limit == "max_steps" and err.value.value == 50_000
+    # t_end / dt steps: 10 / 4e-4 = 25 000 with the default dt = 0.04 D / 10
+    assert err.value.limit == "max_steps" and err.value.value == round(10.0 / 4e-4)
     sweep = SweepRequest(base={"N": 5, "t_end": 1.0}, grid={"Co": [1e-3, 2e-3, 3e-3]}, n_seeds=2)
     with pytest.raises(LimitError) as err:
         check_limits("sweep", sweep, small)
