@@ -30,6 +30,25 @@ MIN_PARTICLES_FOR_CELLS = 64
 
 
 @njit(cache=True)
+def cell_grid(Lx, Ly, cell_min, n):
+    """Cells per side (ncx, ncy) of a periodic grid with cells no smaller than
+    cell_min, and no more than 4 n + 16 cells in all.
+
+    The cap keeps memory proportional to the number of particles whatever
+    the box and D (a tiny D in a large box would otherwise ask for billions
+    of empty cells); fewer, larger cells are still correct, only slower.
+    """
+    ncx = max(1, int(Lx / cell_min))
+    ncy = max(1, int(Ly / cell_min))
+    limit = 4 * n + 16
+    if ncx * ncy > limit:
+        scale = math.sqrt(limit / (ncx * ncy))
+        ncx = max(1, int(ncx * scale))
+        ncy = max(1, int(ncy * scale))
+    return ncx, ncy
+
+
+@njit(cache=True)
 def wrap_positions(x, Lx, Ly):
     """Wrap (N, 2) positions into [0, Lx) x [0, Ly) in place."""
     for i in range(x.shape[0]):
@@ -70,8 +89,7 @@ def build_verlet(x, Lx, Ly, rc, start, nbr, shift):
     n = x.shape[0]
     capacity = nbr.shape[0]
     rc2 = rc * rc
-    ncx = int(Lx / rc)
-    ncy = int(Ly / rc)
+    ncx, ncy = cell_grid(Lx, Ly, rc, n)
     count = 0
     if ncx < 3 or ncy < 3 or n < MIN_PARTICLES_FOR_CELLS:
         for i in range(n):

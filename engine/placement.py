@@ -7,6 +7,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .neighbors import cell_grid
 from .scene import COH_RANGE_OVER_D, Scene
 
 #: candidate positions drawn per batch during random sequential addition
@@ -67,8 +68,7 @@ def random_positions(scene: Scene) -> np.ndarray:
     n = scene.n_particles
     # a hair above lambda/2 so that no initial pair counts as bonded
     min_dist = scene.D * (1.0 + 0.5 * COH_RANGE_OVER_D) * (1.0 + 1e-9)
-    ncx = max(1, int(scene.Lx / min_dist))
-    ncy = max(1, int(scene.Ly / min_dist))
+    ncx, ncy = cell_grid(scene.Lx, scene.Ly, min_dist, n)
     if ncx < 3 or ncy < 3:
         ncx = ncy = 1  # one cell: all-pairs check
     head = np.full(ncx * ncy, -1, np.int64)

@@ -100,3 +100,35 @@ def test_pair_across_the_boundary_behaves_as_in_the_middle():
     assert np.abs(ra.gap - rb.gap).max() < 1e-10
     assert ra.gap.min() < 0.01 * D  # they did interact
     assert ra.stats["max_overlap"] == pytest.approx(rb.stats["max_overlap"], rel=1e-6)
+
+
+def test_cell_grid_is_capped_by_the_particle_count():
+    from floclab.engine.neighbors import cell_grid
+
+    for L, cell, n in [(2.0, 3e-5, 1), (4000.0, 0.1, 500), (2.0, 0.011, 10_000), (2.0, 0.5, 100)]:
+        ncx, ncy = cell_grid(L, L, cell, n)
+        assert ncx * ncy <= 4 * n + 16
+        assert L / ncx >= cell and L / ncy >= cell  # cells never smaller than asked
+    assert cell_grid(2.0, 2.0, 0.011, 10_000) == (181, 181)  # uncapped when N is large
+
+
+def test_tiny_particles_in_a_big_box_need_little_memory(tmp_path):
+    """N = 1 with D = 3e-4 once asked for a 4.4e7-cell grid (0.36 GB), and
+    500 particles in a 1000 x 1000 box for 0.4 GB: both now stay within
+    100 MB of the interpreter's own size (peak RSS in a fresh process)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import resource\n"
+        "from floclab.engine import Scene, simulate\n"
+        "simulate(Scene(N=1, D=0.1, t_end=1e-3, output_interval=1e-3))\n"
+        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "simulate(Scene(N=1, D=3e-4, t_end=1e-5, output_interval=1e-5))\n"
+        "simulate(Scene(N=500, Lx=1000, Ly=1000, t_end=0.004, output_interval=0.004))\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, check=True)
+    grown_kb = int(out.stdout.strip().splitlines()[-1])
+    assert grown_kb < 100_000
