@@ -174,12 +174,29 @@ def check_limits(process_id: str, inputs: BaseModel, settings) -> None:
                              "jobs to fit")
 
 
+#: Bytes one particle takes in one output frame of engine.runner's arrays:
+#: position and velocity (2 float64 each), omega (float64) and the int32 floc
+#: label are 44 B; rounded up to 48 for the per-frame observables.
+TRAJECTORY_BYTES_PER_PARTICLE_FRAME = 48
+
+
+def trajectory_bytes(scene) -> int:
+    """Memory the engine preallocates for a scene's output frames (about)."""
+    return (scene.n_samples + 1) * scene.n_particles * TRAJECTORY_BYTES_PER_PARTICLE_FRAME
+
+
 def _check_scene(scene, settings) -> None:
     if scene.n_particles > settings.max_particles:
         raise LimitError("max_particles", scene.n_particles, settings.max_particles)
     if scene.n_steps > settings.max_steps:
         raise LimitError("max_steps", scene.n_steps, settings.max_steps,
                          f"t_end={scene.t_end} at dt={scene.time_step:.3g}")
+    size = trajectory_bytes(scene)
+    if size > settings.max_trajectory_bytes:
+        raise LimitError("max_trajectory_bytes", size, settings.max_trajectory_bytes,
+                         f"{scene.n_samples + 1} frames of {scene.n_particles} particles at "
+                         f"{TRAJECTORY_BYTES_PER_PARTICLE_FRAME} B; raise output_interval "
+                         f"(now {scene.sample_interval:g})")
 
 
 # ----------------------------------------------------------------- simulate

@@ -53,6 +53,10 @@ class Settings(BaseSettings):
     max_steps: int = Field(50_000_000, ge=1)
     max_sweep_runs: int = Field(1000, ge=1)
     max_upload_bytes: int = Field(10_000_000, ge=1)
+    max_trajectory_bytes: int = Field(
+        2_000_000_000, ge=1,
+        description="output frames a run may hold in memory: (n_samples + 1) * N * 48 bytes",
+    )
 
     plugins: list[str] = Field(
         default_factory=list,

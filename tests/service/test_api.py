@@ -30,7 +30,7 @@ ASYNC = {"Prefer": "respond-async"}
 def make_settings(tmp_path: Path, **overrides) -> Settings:
     values = dict(
         data_dir=tmp_path / "data", workers=0, max_particles=50, max_steps=2_000_000,
-        max_sweep_runs=8, max_upload_bytes=20_000,
+        max_sweep_runs=8, max_upload_bytes=20_000, max_trajectory_bytes=1_000_000,
     )
     values.update(overrides)
     return Settings(**values)
@@ -181,6 +181,10 @@ def test_bad_query_parameters_are_422(client):
         ("simulate", {"N": 60, "t_end": 1}, "max_particles"),
         ("simulate", {"N": 10, "t_end": 1000}, "max_steps"),
         ("sweep", {"base": {"N": 10, "t_end": 1}, "grid": {"St": [0.1, 0.2, 0.3]}, "n_seeds": 3}, "max_sweep_runs"),
+        # 2501 frames x 10 particles x 48 B = 1.2 MB of output frames > 1 MB
+        ("simulate", {"N": 10, "t_end": 1, "output_interval": 0.0004}, "max_trajectory_bytes"),
+        ("sweep", {"base": {"N": 10, "t_end": 1, "output_interval": 0.0004}, "grid": {"Co": [1e-3]}},
+         "max_trajectory_bytes"),
     ],
 )
 def test_job_over_a_limit_is_413_with_the_limit(client, settings, unchanged, process, inputs, limit):

@@ -187,6 +187,23 @@ def test_check_limits(settings):
     check_limits("fit-law", FitLawRequest(job_ids=["a"]), small)
 
 
+def test_output_frames_are_limited_by_the_default_settings(settings):
+    # the reviewer's case: 5e6 frames of 2000 particles, about 480 GB of arrays
+    huge = Scene(N=2000, Lx=20, Ly=20, t_end=2000, output_interval=0.0004)
+    default = Settings(data_dir=settings.data_dir)
+    assert default.max_trajectory_bytes == 2_000_000_000
+    with pytest.raises(LimitError) as err:
+        check_limits("simulate", huge, default)
+    assert err.value.limit == "max_trajectory_bytes"
+    assert err.value.value == (huge.n_samples + 1) * 2000 * 48 and err.value.maximum == 2_000_000_000
+    sweep = SweepRequest(base={"N": 2000, "Lx": 20, "Ly": 20, "t_end": 2000},
+                         grid={"Co": [1e-3]})
+    check_limits("sweep", sweep, default)  # the default sampling (0.5) is small
+    fine = SweepRequest(base={"N": 10, "t_end": 1.0, "output_interval": 0.0004}, grid={"Co": [1e-3]})
+    with pytest.raises(LimitError, match="max_trajectory_bytes"):
+        check_limits("sweep", fine, Settings(data_dir=settings.data_dir, max_trajectory_bytes=10_000))
+
+
 def test_outputs_are_made_json_safe(store, settings):
     from floclab.service.processes import PROCESSES, Process, register
 
