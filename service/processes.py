@@ -61,6 +61,7 @@ class JobContext:
     worker_id: str = "inline"
     on_progress: Callable[[float, str | None], None] | None = None
     stop_flag: Callable[[], bool] | None = None
+    lost_flag: Callable[[], bool] | None = None
     detached: bool = False
 
     def progress(self, fraction: float, message: str | None = None) -> None:
@@ -68,7 +69,17 @@ class JobContext:
             self.on_progress(max(0.0, min(1.0, float(fraction))), message)
 
     def should_stop(self) -> bool:
+        """Stop early: the job was dismissed or lost, or the worker is shutting down."""
         return bool(self.stop_flag and self.stop_flag())
+
+    def cancelled(self) -> bool:
+        """The job is no longer this worker's (dismissed, or its lease was lost).
+
+        Unlike :meth:`should_stop` this is not raised by a worker shutdown: a
+        process whose work is complete keeps (writes, returns) it unless the
+        job is cancelled; the worker then completes the job.
+        """
+        return bool(self.lost_flag and self.lost_flag())
 
     def spawn_children(self, children: list[tuple[str, dict]], outputs: dict | None = None):
         """Queue child jobs and hand this job's status over to them (sweeps).
@@ -213,8 +224,11 @@ def _simulate(inputs: dict, ctx: JobContext) -> dict:
         ctx.progress(fraction, f"t = {t:.4g} of {scene.t_end:g}")
 
     result = simulate(scene, progress=progress, should_stop=ctx.should_stop)
-    if not result.completed or ctx.should_stop():
+    if not result.completed:
         raise JobStopped(f"stopped at t = {float(result.t[-1]):.4g}")
+    if ctx.cancelled():  # dismissed or lost: nobody will read the trajectory
+        raise JobStopped("the run completed but the job is no longer this worker's")
+    # complete: written even when the worker is shutting down (run_one completes it)
     storage.write_trajectory(result, ctx.data_dir, ctx.job_id)
     return {
         "summary": _summary(result),

@@ -99,7 +99,10 @@ def run_one(store, job, worker_id: str, settings: Settings, shutdown: threading.
 
     'successful', 'failed', 'detached' (a sweep parent handed to its
     children), 'stopped' (dismissed or lease lost: nothing is written),
-    'released' (the worker is shutting down: the job goes back to the queue).
+    'released' (the worker is shutting down and the process stopped early:
+    the job goes back to the queue). A process that returned its outputs
+    is completed even when the worker is shutting down: only a real early
+    stop is released.
     """
     from .processes import JobContext, JobStopped, get_process
 
@@ -115,6 +118,7 @@ def run_one(store, job, worker_id: str, settings: Settings, shutdown: threading.
         worker_id=worker_id,
         on_progress=beat.update,
         stop_flag=should_stop,
+        lost_flag=beat.stop.is_set,
     )
     beat.start()
     try:
@@ -136,10 +140,10 @@ def run_one(store, job, worker_id: str, settings: Settings, shutdown: threading.
         return "detached"
     if beat.stop.is_set():
         return "stopped"
-    if shutdown is not None and shutdown.is_set():
-        store.release(job.id, worker_id, "the worker shut down")
-        return "released"
     if outputs is None:
+        if shutdown is not None and shutdown.is_set():  # stopped early: run it again later
+            store.release(job.id, worker_id, "the worker shut down")
+            return "released"
         store.fail(job.id, worker_id, "the process stopped without a result")
         return "failed"
     try:

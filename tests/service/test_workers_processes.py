@@ -7,6 +7,7 @@ worker processes themselves.
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -84,6 +85,53 @@ def test_shutdown_releases_a_running_simulation(store, settings, tmp_path):
     assert outcome == "released"
     assert job.status == "accepted" and job.attempts == 0
     assert not (tmp_path / "trajectories").exists() or not list((tmp_path / "trajectories").iterdir())
+
+
+def test_a_simulation_finished_as_the_worker_shuts_down_is_completed(store, settings, tmp_path,
+                                                                      monkeypatch):
+    import floclab.engine as engine
+
+    shutdown = threading.Event()
+    real = engine.simulate
+
+    def simulate_then_shutdown(*args, **kwargs):
+        result = real(*args, **kwargs)
+        shutdown.set()  # the shutdown arrives after the engine's last chunk
+        return result
+
+    monkeypatch.setattr(engine, "simulate", simulate_then_shutdown)
+    store.submit("simulate", {"N": 6, "t_end": 1.5})
+    outcome, job = run_next(store, settings, shutdown)
+    assert outcome == "successful" and job.status == "successful", job.message
+    assert (tmp_path / job.outputs["trajectory"]).is_file()
+
+
+def test_outputs_returned_during_shutdown_are_kept_but_dismissal_wins(store, settings):
+    from floclab.service.processes import Process, register
+
+    shutdown = threading.Event()
+
+    def finish_then_shutdown(inputs, ctx):
+        shutdown.set()
+        if inputs.get("dismiss"):
+            ctx.store.dismiss(ctx.job_id)
+            deadline = time.monotonic() + 10
+            while not ctx.cancelled() and time.monotonic() < deadline:  # the heartbeat sees it
+                time.sleep(0.02)
+        return {"done": True}
+
+    register(Process(id="test-finish", title="", description="", version="0",
+                     inputs_ref="floclab.service.processes:FitLawRequest", execute=finish_then_shutdown))
+    try:
+        store.submit("test-finish", {})
+        outcome, job = run_next(store, settings, shutdown)
+        assert outcome == "successful" and job.outputs == {"done": True}
+        shutdown.clear()
+        store.submit("test-finish", {"dismiss": True})
+        outcome, job = run_next(store, settings, shutdown)
+        assert outcome == "stopped" and job.status == "dismissed" and job.outputs is None
+    finally:
+        PROCESSES.pop("test-finish")
 
 
 def test_sweep_detaches_and_children_complete_it(store, settings):
