@@ -63,6 +63,8 @@ class JobContext:
     stop_flag: Callable[[], bool] | None = None
     lost_flag: Callable[[], bool] | None = None
     detached: bool = False
+    #: laws stored together with the job's completion (see :meth:`store_law`)
+    laws: list[dict] = dataclasses.field(default_factory=list)
 
     def progress(self, fraction: float, message: str | None = None) -> None:
         if self.on_progress is not None:
@@ -80,6 +82,19 @@ class JobContext:
         job is cancelled; the worker then completes the job.
         """
         return bool(self.lost_flag and self.lost_flag())
+
+    def store_law(self, law_id: str, name: str, body: dict) -> None:
+        """Store a law when the job completes, in the same transaction.
+
+        So a job that is dismissed or lost before it completes stores
+        nothing, and a re-run (same ``law_id``) does not store it twice. An
+        inline run without a job stores it at once (idempotently).
+        """
+        law = {"id": law_id, "name": name, "body": body, "source_job_id": self.job_id}
+        if self.job_id is None:
+            self.store.ensure_law(law_id, name, body)
+        else:
+            self.laws.append(law)
 
     def spawn_children(self, children: list[tuple[str, dict]], outputs: dict | None = None):
         """Queue child jobs and hand this job's status over to them (sweeps).
@@ -275,6 +290,24 @@ def _sweep(inputs: dict, ctx: JobContext) -> dict:
 
 
 # ------------------------------------------------------------------ fit-law
+#: fit-law law ids are uuid5(LAW_NAMESPACE, job id): a re-run stores the same law
+LAW_NAMESPACE = uuid.uuid5(uuid.NAMESPACE_URL, "https://floclab/laws")
+
+
+def fit_law_id(job_id: str) -> str:
+    """The id of the law a fit-law job stores (deterministic in the job id)."""
+    return str(uuid.uuid5(LAW_NAMESPACE, job_id))
+
+
+class FitOptions(BaseModel):
+    """The options of the fit (engine.laws.refit_law), bounded."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    n_boot: int = Field(200, ge=0, le=10_000, description="bootstrap resamples of the runs")
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="seed of the bootstrap")
+
+
 class FitLawRequest(BaseModel):
     """Refit the flocculation law from finished runs."""
 
@@ -282,7 +315,7 @@ class FitLawRequest(BaseModel):
 
     job_ids: list[str] = Field(..., min_length=1, description="sweep or simulate job ids")
     name: str | None = Field(None, description="name of the fitted law")
-    options: dict[str, Any] = Field(default_factory=dict, description="passed to refit_law")
+    options: FitOptions = Field(default_factory=FitOptions, description="passed to refit_law")
 
 
 def gather_runs(store, job_ids: list[str]) -> list[dict]:
@@ -330,13 +363,18 @@ def _fit_law(inputs: dict, ctx: JobContext) -> dict:
     skipped = [run["job_id"] for run in runs if "record" not in run["summary"]]
     if not records:
         raise ValueError("cannot fit the law: none of the runs has a fitted N_f(t) record")
+    if ctx.should_stop():
+        raise JobStopped("stopped before the fit")
     ctx.progress(0.1, f"fitting {len(records)} runs")
     name = request.name or f"refit of {len(records)} runs"
-    law_id = str(uuid.uuid4())
-    options = {"description": name, **request.options, "law_id": law_id}
+    law_id = fit_law_id(ctx.job_id) if ctx.job_id is not None else str(uuid.uuid4())
+    options = {"description": name, **request.options.model_dump(exclude_unset=True),
+               "law_id": law_id}
     body = _dump(laws.refit_law(records, **options))
-    law = ctx.store.add_law(name, body, source_job_id=ctx.job_id, law_id=law_id)
-    return {"law_id": law["id"], "name": name, "n_runs": len(records),
+    if ctx.cancelled():  # dismissed or lost during the fit: store nothing
+        raise JobStopped("the fit finished but the job is no longer this worker's")
+    ctx.store_law(law_id, name, body)  # stored when (and only if) the job completes
+    return {"law_id": law_id, "name": name, "n_runs": len(records),
             "skipped_runs": skipped, "law": body}
 
 

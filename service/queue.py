@@ -381,9 +381,15 @@ class JobStore:
                     self._refresh_parent(s, parent_id)
             return owned
 
-    def complete(self, job_id: str, worker_id: str, outputs: dict) -> bool:
-        """Mark the job successful with its outputs; False if no longer owned."""
-        return self._finish(job_id, worker_id, SUCCESSFUL, outputs, "finished")
+    def complete(self, job_id: str, worker_id: str, outputs: dict, *,
+                 laws: Iterable[dict] = ()) -> bool:
+        """Mark the job successful with its outputs; False if no longer owned.
+
+        ``laws`` ({id, name, body, source_job_id}) are stored in the same
+        transaction, only when the job is completed, and only if no law with
+        that id exists yet (a fit-law job stores its law exactly once).
+        """
+        return self._finish(job_id, worker_id, SUCCESSFUL, outputs, "finished", laws)
 
     def fail(self, job_id: str, worker_id: str, message: str) -> bool:
         """Mark the job failed with a message a person can act on.
@@ -393,12 +399,14 @@ class JobStore:
         """
         return self._finish(job_id, worker_id, FAILED, None, message)
 
-    def _finish(self, job_id, worker_id, status, outputs, message) -> bool:
+    def _finish(self, job_id, worker_id, status, outputs, message, laws=()) -> bool:
         with self._write() as s:
             job = s.get(Job, job_id)
             if job is None or job.worker_id != worker_id or job.status != RUNNING:
                 return False
             now = utcnow()
+            for law in laws:
+                self._ensure_law(s, law["id"], law["name"], law["body"], law.get("source_job_id"))
             job.status = status
             job.outputs = outputs
             job.message = message
@@ -588,15 +596,21 @@ class JobStore:
             s.flush()
             return _law_dict(law)
 
-    def ensure_law(self, law_id: str, name: str, body: dict) -> dict[str, Any]:
+    def ensure_law(self, law_id: str, name: str, body: dict, *,
+                   source_job_id: str | None = None) -> dict[str, Any]:
         """Insert the law with this id unless it exists (e.g. the paper's law at start)."""
         with self._write() as s:
-            law = s.get(Law, law_id)
-            if law is None:
-                law = Law(id=law_id, name=name, created=utcnow(), body=body)
-                s.add(law)
-                s.flush()
-            return _law_dict(law)
+            return _law_dict(self._ensure_law(s, law_id, name, body, source_job_id))
+
+    @staticmethod
+    def _ensure_law(s: Session, law_id, name, body, source_job_id=None) -> Law:
+        law = s.get(Law, law_id)
+        if law is None:
+            law = Law(id=law_id, name=name, created=utcnow(), body=body,
+                      source_job_id=source_job_id)
+            s.add(law)
+            s.flush()
+        return law
 
     def list_laws(self) -> list[dict[str, Any]]:
         """All laws, oldest first."""

@@ -151,7 +151,7 @@ def run_one(store, job, worker_id: str, settings: Settings, shutdown: threading.
     except (TypeError, ValueError) as exc:
         store.fail(job.id, worker_id, f"the process returned outputs that are not JSON: {exc}")
         return "failed"
-    return "successful" if store.complete(job.id, worker_id, outputs) else "stopped"
+    return "successful" if store.complete(job.id, worker_id, outputs, laws=ctx.laws) else "stopped"
 
 
 def json_safe(value):

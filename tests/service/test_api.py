@@ -167,6 +167,26 @@ def test_bad_predict_and_sweep_inputs(client, unchanged):
     assert "sweep point 0" in assert_problem(r, 422)["detail"]
 
 
+@pytest.mark.parametrize("options, field", [
+    ({"n_boot": 1e12}, "inputs.options.n_boot"),
+    ({"n_boot": 10_001}, "inputs.options.n_boot"),
+    ({"seed": "x"}, "inputs.options.seed"),
+    ({"seed": 0.5}, "inputs.options.seed"),
+    ({"law_id": "paper"}, "inputs.options.law_id"),
+    ({"n_boot": 10, "bogus": 1}, "inputs.options.bogus"),
+])
+def test_fit_law_options_are_known_and_bounded(client, unchanged, options, field):
+    r = client.post("/processes/fit-law/execution", headers=ASYNC,
+                    json={"inputs": {"job_ids": ["a"], "options": options}})
+    assert [e["field"] for e in assert_problem(r, 422)["errors"]] == [field]
+
+
+def test_fit_law_accepts_bounded_options(client):
+    info = submit(client, {"job_ids": ["a"], "options": {"n_boot": 10_000, "seed": 7}}, process="fit-law")
+    job = client.app.state.store.get(info["jobID"])
+    assert job.inputs["options"] == {"n_boot": 10_000, "seed": 7}
+
+
 def test_bad_query_parameters_are_422(client):
     assert_problem(client.get("/jobs?status=lost"), 422)
     assert_problem(client.get("/jobs?limit=0"), 422)

@@ -186,6 +186,38 @@ def test_fit_law_stores_the_law(store, settings):
     assert out["law"] == law["id"] and out["N_max"] > 1
 
 
+def _laws_of(store, job_id):
+    return [law for law in store.list_laws() if law["source_job_id"] == job_id]
+
+
+def test_fit_law_rerun_stores_its_law_once_with_an_id_from_the_job(store, settings):
+    from floclab.service.processes import JobContext, fit_law_id, get_process
+
+    ids = _synthetic_runs(store)
+    fit, _ = store.submit("fit-law", {"job_ids": ids, "options": {"n_boot": 5}})
+    first = store.claim("doomed", lease_seconds=0.05)
+    # the first worker fits the law, then dies before it completes the job
+    ctx = JobContext(job_id=fit.id, data_dir=settings.data_dir, store=store, worker_id="doomed")
+    get_process("fit-law").execute(first.inputs, ctx)
+    time.sleep(0.1)
+    assert [j.id for j in store.requeue_expired()] == [fit.id]
+    outcome, job = run_next(store, settings)
+    assert outcome == "successful", job.message
+    laws = _laws_of(store, fit.id)
+    assert [law["id"] for law in laws] == [fit_law_id(fit.id)] == [job.outputs["law_id"]]
+    assert laws[0]["body"]["id"] == fit_law_id(fit.id)
+
+
+def test_fit_law_of_a_dismissed_job_stores_no_law(store, settings):
+    ids = _synthetic_runs(store, n=8)
+    fit, _ = store.submit("fit-law", {"job_ids": ids, "options": {"n_boot": 5}})
+    job = store.claim("test-worker")
+    store.dismiss(fit.id)  # before its heartbeat could tell the worker
+    assert run_one(store, job, "test-worker", settings) == "stopped"
+    assert store.get(fit.id).status == "dismissed"
+    assert _laws_of(store, fit.id) == []
+
+
 def test_fit_law_refuses_unfinished_or_unknown_jobs(store):
     queued, _ = store.submit("simulate", {"N": 3})
     with pytest.raises(ValueError) as err:
