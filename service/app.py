@@ -22,7 +22,7 @@ from .api import jobs, landing, laws, processes
 from .api.body_limit import BodySizeLimit, BodyTooLarge, too_large
 from .auth import guard_writes
 from .executors import make_executor
-from .queue import IdempotencyConflict, JobNotFound, JobStore
+from .queue import IdempotencyConflict, JobNotFound, JobStore, ReservedIdempotencyKey
 from .settings import Settings, get_settings
 
 
@@ -77,6 +77,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.exception_handler(IdempotencyConflict)
     async def _conflict(request: Request, exc: IdempotencyConflict):
         problem = problems.Problem(409, "Idempotency-Key reused", str(exc), type="/problems/idempotency-conflict")
+        return problems.response(problem, request.url.path)
+
+    @app.exception_handler(ReservedIdempotencyKey)
+    async def _reserved_key(request: Request, exc: ReservedIdempotencyKey):
+        problem = problems.invalid_input([{"loc": ("header", "idempotency-key"), "msg": str(exc),
+                                           "type": "value_error"}])
         return problems.response(problem, request.url.path)
 
     @app.exception_handler(BodyTooLarge)

@@ -66,6 +66,28 @@ class IdempotencyConflict(ValueError):
         self.job_id = job_id
 
 
+#: Idempotency keys of sweep children start with this; clients may not use it
+#: (JobStore.submit raises ReservedIdempotencyKey, the API answers 422), so a
+#: client's key can never be taken for a child's.
+CHILD_KEY_PREFIX = "floclab-child:"
+
+
+def child_key(parent_id: str, index: int) -> str:
+    """The idempotency key of a sweep's ``index``-th child."""
+    return f"{CHILD_KEY_PREFIX}{parent_id}/{index}"
+
+
+class ReservedIdempotencyKey(ValueError):
+    """A client's idempotency key in the namespace of the sweep children."""
+
+    def __init__(self, key: str):
+        super().__init__(
+            f"Idempotency-Key {key!r}: keys starting with {CHILD_KEY_PREFIX!r} are reserved "
+            "for the runs of sweeps; use another key"
+        )
+        self.key = key
+
+
 @dataclasses.dataclass(frozen=True)
 class JobRecord:
     """A snapshot of one job row. Times are UTC-aware; progress is 0-100."""
@@ -202,8 +224,12 @@ class JobStore:
 
         With an ``idempotency_key``: the same key and the same request give
         back the first job (``created`` False); the same key with a different
-        request raises :class:`IdempotencyConflict`.
+        request raises :class:`IdempotencyConflict`. Keys starting with
+        :data:`CHILD_KEY_PREFIX` belong to sweep children
+        (:class:`ReservedIdempotencyKey`).
         """
+        if idempotency_key is not None and idempotency_key.startswith(CHILD_KEY_PREFIX):
+            raise ReservedIdempotencyKey(idempotency_key)
         digest = request_hash(process, inputs, parent_id)
         with self._write() as s:
             if idempotency_key is not None:
@@ -504,8 +530,10 @@ class JobStore:
 
         The parent stays ``running`` without worker or lease; its progress
         and final status follow from its children. Children get the
-        idempotency keys ``<parent_id>/<i>``, so a parent run twice (its
-        first worker died after this call) does not duplicate them.
+        idempotency keys ``floclab-child:<parent_id>/<i>`` (:func:`child_key`,
+        a prefix clients cannot use) and an existing child is only taken
+        back if it is this parent's, so a parent run twice does not
+        duplicate them and no client job is ever adopted as a child.
         ``outputs`` are kept on the parent (e.g. the expanded request).
         """
         with self._write() as s:
@@ -516,8 +544,10 @@ class JobStore:
                 return []
             records = []
             for i, (process, inputs) in enumerate(children):
-                key = f"{parent_id}/{i}"
-                job = s.scalar(select(Job).where(Job.idempotency_key == key))
+                key = child_key(parent_id, i)
+                job = s.scalar(
+                    select(Job).where(Job.idempotency_key == key, Job.parent_id == parent_id)
+                )
                 if job is None:
                     digest = request_hash(process, inputs, parent_id)
                     job = self._new_job(process, inputs, digest, key, parent_id, parent.max_attempts)

@@ -19,6 +19,7 @@ from pydantic import ValidationError
 
 from .. import problems
 from ..processes import PROCESSES, LimitError, Process, check_limits, execute_inline
+from ..queue import CHILD_KEY_PREFIX
 from .deps import ExecutorDep, ProcessDep, SettingsDep, StoreDep
 from .jobs import status_info
 from .links import job_href, process_links
@@ -144,6 +145,11 @@ def execute(
     prefer: Annotated[str | None, Header(description="'respond-async' to queue a job")] = None,
     idempotency_key: Annotated[str | None, Header(max_length=255)] = None,
 ):
+    if idempotency_key is not None and idempotency_key.startswith(CHILD_KEY_PREFIX):
+        raise problems.invalid_input([{
+            "loc": ("header", "idempotency-key"), "type": "value_error",
+            "msg": f"keys starting with {CHILD_KEY_PREFIX!r} are reserved for the runs of sweeps",
+        }])
     if process.sync and not wants_async(prefer):
         return JSONResponse(run_inline(process, inputs, settings, store))
     record, created = executor.submit(process.id, inputs, idempotency_key=idempotency_key)

@@ -276,6 +276,22 @@ def test_idempotent_submission(client):
     assert client.get("/jobs").json()["numberMatched"] == 1
 
 
+def test_idempotency_key_of_a_sweep_run_is_not_the_clients(client, settings):
+    sweep = submit(client, {"base": {"N": 5, "t_end": 0.5}, "n_seeds": 2}, process="sweep")["jobID"]
+    child0 = {"N": 5, "t_end": 0.5, "seed": 0}
+    mine = submit(client, child0, **{"Idempotency-Key": f"{sweep}/0"})["jobID"]
+    assert run_queued_job(client, settings, sweep) == "detached"
+    runs = client.get("/jobs", params={"parent": sweep}).json()
+    assert runs["numberMatched"] == 2 and mine not in {j["jobID"] for j in runs["jobs"]}
+    assert client.get(f"/jobs/{mine}").json().get("parentID") is None
+    # the children's own keys cannot be sent
+    key = client.app.state.store.children(sweep)[0].idempotency_key
+    r = client.post("/processes/simulate/execution", json={"inputs": child0},
+                    headers={**ASYNC, "Idempotency-Key": key})
+    assert assert_problem(r, 422)["errors"][0]["field"] == "header.idempotency-key"
+    assert client.get("/jobs").json()["numberMatched"] == 4
+
+
 def test_job_list_filters_and_pages(client):
     ids = [submit(client, {**SMALL_SCENE, "seed": s})["jobID"] for s in range(5)]
     submit(client, PREDICT, process="predict")

@@ -10,7 +10,13 @@ import pytest
 from sqlalchemy import inspect, text
 
 from floclab.service import db
-from floclab.service.queue import IdempotencyConflict, JobNotFound, JobStore
+from floclab.service.queue import (
+    IdempotencyConflict,
+    JobNotFound,
+    JobStore,
+    ReservedIdempotencyKey,
+    child_key,
+)
 
 
 @pytest.fixture()
@@ -248,6 +254,24 @@ def test_sweep_parent_follows_children(store):
     assert "1 of 2 runs successful" in p.message
     assert [c.id for c in store.children(parent.id)] == [k.id for k in kids]
     assert store.list(parent_id=parent.id)[1] == 2
+
+
+def test_a_client_key_like_a_child_key_is_never_adopted_as_a_child(store):
+    parent, _ = store.submit("sweep", {"grid": {"St": [0.1, 1]}})
+    # a client's job whose key looks like the old "<parent>/<i>" child key
+    client_job, _ = store.submit("simulate", {"St": 0.1}, idempotency_key=f"{parent.id}/0")
+    assert store.claim("w").id == parent.id
+    kids = store.spawn_children(parent.id, "w", [("simulate", {"St": 0.1}), ("simulate", {"St": 1})])
+    assert client_job.id not in [k.id for k in kids]
+    assert [k.parent_id for k in kids] == [parent.id] * 2
+    assert len(store.children(parent.id)) == 2
+    assert store.get(client_job.id).parent_id is None
+    assert [k.idempotency_key for k in kids] == [child_key(parent.id, 0), child_key(parent.id, 1)]
+    # and the children's namespace is closed to clients
+    with pytest.raises(ReservedIdempotencyKey):
+        store.submit("simulate", {"St": 0.1}, idempotency_key=child_key(parent.id, 0))
+    with pytest.raises(ReservedIdempotencyKey):
+        store.submit("simulate", {"St": 0.1}, idempotency_key=child_key("other", 0))
 
 
 def test_sweep_all_failed_and_dismissed_parent(store):
