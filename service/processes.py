@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 import uuid
 from pathlib import Path
 from typing import Any, Callable
@@ -187,6 +188,10 @@ def check_limits(process_id: str, inputs: BaseModel, settings) -> None:
     if process_id == "simulate":
         _check_scene(inputs, settings)
     elif process_id == "sweep":
+        for name, values in (inputs.grid or {}).items():
+            for i, value in enumerate(values):
+                if not math.isfinite(value):  # e.g. 1e400 in the JSON is inf
+                    raise ValueError(f"grid.{name}[{i}]: must be a finite number, got {value}")
         runs = inputs.n_runs()
         if runs > settings.max_sweep_runs:
             raise LimitError("max_sweep_runs", runs, settings.max_sweep_runs, "runs in the sweep")

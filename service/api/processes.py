@@ -113,7 +113,7 @@ def validated_inputs(process: ProcessDep, request: ExecuteRequest, settings: Set
         check_limits(process.id, inputs, settings)
     except LimitError:
         raise
-    except ValueError as exc:  # e.g. a sweep point whose scene is impossible
+    except (ValueError, ArithmeticError) as exc:  # e.g. a sweep point whose scene is impossible
         raise problems.invalid_input([{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]) from None
     return inputs.model_dump(mode="json", exclude_unset=True)
 

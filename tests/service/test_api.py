@@ -187,6 +187,18 @@ def test_fit_law_accepts_bounded_options(client):
     assert job.inputs["options"] == {"n_boot": 10_000, "seed": 7}
 
 
+@pytest.mark.parametrize("body", [
+    b'{"inputs": {"base": {"N": 10}, "grid": {"N": [1e400]}}}',
+    b'{"inputs": {"base": {"N": 10}, "grid": {"N": [10, -1e400]}}}',
+    b'{"inputs": {"base": {"N": 10}, "grid": {"Co": [NaN]}}}',
+    b'{"inputs": {"base": {"N": 10, "t_end": 1}, "grid": {"substeps": [1e300]}}}',
+])
+def test_sweep_grid_of_non_finite_or_huge_values_is_422(client, unchanged, body):
+    r = client.post("/processes/sweep/execution", content=body,
+                    headers={**ASYNC, "Content-Type": "application/json"})
+    assert assert_problem(r, 422)["errors"][0]["field"] == "inputs"
+
+
 def test_bad_query_parameters_are_422(client):
     assert_problem(client.get("/jobs?status=lost"), 422)
     assert_problem(client.get("/jobs?limit=0"), 422)
