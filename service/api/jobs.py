@@ -25,6 +25,8 @@ router = APIRouter(tags=["jobs"])
 
 PlotName = Enum("PlotName", {name: name for name in plots.PLOTS}, type=str)
 NOT_FOUND = {404: {"model": problems.ProblemDocument, "description": "no such job, or not available yet"}}
+#: the largest job-list offset (the database takes 64-bit integers; more jobs are not expected)
+MAX_OFFSET = 1_000_000_000
 #: an events stream without news sends a comment this often (keeps proxies from closing it)
 KEEPALIVE_SECONDS = 15.0
 
@@ -60,7 +62,7 @@ def list_jobs(
     process: Annotated[list[str] | None, Query(description="synonym of processID")] = None,
     parent: Annotated[str | None, Query(description="only the runs of this sweep")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
 ) -> JobList:
     records, total = store.list(
         status=status, process=processID or process, parent_id=parent, limit=limit, offset=offset

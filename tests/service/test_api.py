@@ -202,6 +202,11 @@ def test_sweep_grid_of_non_finite_or_huge_values_is_422(client, unchanged, body)
 def test_bad_query_parameters_are_422(client):
     assert_problem(client.get("/jobs?status=lost"), 422)
     assert_problem(client.get("/jobs?limit=0"), 422)
+    for query in ("offset=99999999999999999999", "offset=1000000001", "offset=-1",
+                  "limit=1001", "limit=99999999999999999999"):
+        body = assert_problem(client.get(f"/jobs?{query}"), 422)
+        assert body["errors"][0]["field"] == f"query.{query.split('=')[0]}"
+    assert client.get("/jobs?offset=1000000000&limit=1000").json()["numberReturned"] == 0
     job = submit(client)["jobID"]
     assert assert_problem(client.get(f"/jobs/{job}/events?timeout=-1"), 422)["errors"][0]["field"] == "query.timeout"
 
