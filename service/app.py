@@ -87,7 +87,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(BodyTooLarge)
     async def _too_large(request: Request, exc: BodyTooLarge):
-        return problems.response(too_large(exc.limit), request.url.path)
+        return problems.response(too_large(exc.limit, exc.received), request.url.path)
 
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
     for module in (landing, processes, jobs, laws):

@@ -22,16 +22,20 @@ class BodyTooLarge(HTTPException):
     reads the body (any other exception becomes a 400 there).
     """
 
-    def __init__(self, limit: int):
+    def __init__(self, limit: int, received: int):
         super().__init__(413, f"the request body is larger than the limit of {limit} bytes")
         self.limit = limit
+        self.received = received
 
 
-def too_large(limit: int) -> problems.Problem:
+def too_large(limit: int, value: int) -> problems.Problem:
+    """The 413 problem; ``value`` is the declared Content-Length, or for a body
+    without one the bytes received when it crossed the limit (a lower bound)."""
     return problems.limit_exceeded(
         413,
-        f"the request body is larger than the limit of {limit} bytes (FLOCLAB_MAX_UPLOAD_BYTES)",
-        {"name": "max_upload_bytes", "maximum": limit},
+        f"the request body ({value} bytes or more) is larger than the limit of {limit} bytes "
+        "(FLOCLAB_MAX_UPLOAD_BYTES)",
+        {"name": "max_upload_bytes", "value": value, "maximum": limit},
     )
 
 
@@ -48,7 +52,8 @@ class BodySizeLimit:
             return
         declared = Headers(scope=scope).get("content-length")
         if declared and declared.isdigit() and int(declared) > self.max_bytes:
-            await problems.response(too_large(self.max_bytes), scope["path"])(scope, receive, send)
+            problem = too_large(self.max_bytes, int(declared))
+            await problems.response(problem, scope["path"])(scope, receive, send)
             return
 
         received = 0
@@ -59,7 +64,7 @@ class BodySizeLimit:
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > self.max_bytes:
-                    raise BodyTooLarge(self.max_bytes)
+                    raise BodyTooLarge(self.max_bytes, received)
             return message
 
         await self.app(scope, counting_receive, send)

@@ -234,8 +234,12 @@ def test_job_over_a_limit_is_413_with_the_limit(client, settings, unchanged, pro
 
 def test_body_over_the_upload_limit_is_413(client, settings, unchanged):
     big = {"inputs": {**SMALL_SCENE, "padding": "x" * settings.max_upload_bytes}}
-    body = assert_problem(client.post("/processes/simulate/execution", json=big, headers=ASYNC), 413)
-    assert body["limit"] == {"name": "max_upload_bytes", "maximum": settings.max_upload_bytes}
+    r = client.post("/processes/simulate/execution", json=big, headers=ASYNC)
+    body = assert_problem(r, 413)
+    length = len(r.request.content)
+    assert length > settings.max_upload_bytes
+    assert body["limit"] == {"name": "max_upload_bytes", "value": length,
+                             "maximum": settings.max_upload_bytes}
 
     def chunks():  # no Content-Length: counted while it streams
         yield b'{"inputs": {"N": 10, "pad": "'
@@ -245,7 +249,11 @@ def test_body_over_the_upload_limit_is_413(client, settings, unchanged):
 
     r = client.post("/processes/simulate/execution", content=chunks(),
                     headers={**ASYNC, "Content-Type": "application/json"})
-    assert assert_problem(r, 413)["limit"]["name"] == "max_upload_bytes"
+    limit = assert_problem(r, 413)["limit"]
+    # no Content-Length: the value is what had arrived when the limit was crossed
+    assert limit["name"] == "max_upload_bytes" and limit["maximum"] == settings.max_upload_bytes
+    total = len(b"".join(chunks()))
+    assert settings.max_upload_bytes < limit["value"] <= total
 
 
 # -------------------------------------------------------- submit and list
