@@ -325,11 +325,14 @@ class JobStore:
                 return _record(job)
             now = utcnow()
             self._set_dismissed(job, now)
-            for child in s.scalars(
+            children = s.scalars(
                 select(Job).where(Job.parent_id == job_id, Job.status.in_([ACCEPTED, RUNNING]))
-            ):
+            ).all()
+            for child in children:
                 self._set_dismissed(child, now)
             s.flush()
+            if children:  # a sweep: its runs and counts now show the dismissed runs
+                self._refresh_parent(s, job_id)
             if job.parent_id:
                 self._refresh_parent(s, job.parent_id)
             return _record(job)
@@ -462,6 +465,9 @@ class JobStore:
             job.progress = 0.0
             job.message = f"queued again ({message})"
             job.updated = utcnow()
+            s.flush()
+            if job.parent_id:
+                self._refresh_parent(s, job.parent_id)
             return True
 
     def expire_lease(self, job_id: str, worker_id: str) -> bool:
@@ -566,10 +572,14 @@ class JobStore:
 
         successful when every child is finished and at least one succeeded;
         failed when all children failed (or were dismissed); a dismissed
-        parent stays dismissed.
+        parent stays dismissed, only its ``outputs.runs`` and ``counts``
+        follow its children.
         """
         parent = s.get(Job, parent_id)
-        if parent is None or parent.status != RUNNING or parent.worker_id is not None:
+        if parent is None:
+            return
+        waiting = parent.status == RUNNING and parent.worker_id is None
+        if not waiting and parent.status != DISMISSED:
             return
         # only the columns needed: a large sweep's children carry big outputs
         kids = s.execute(
@@ -594,6 +604,8 @@ class JobStore:
         outputs["counts"] = {st: by_status[st] for st in db.STATUSES}
         parent.outputs = outputs
         parent.updated = now
+        if not waiting:
+            return
         summary = (
             f"{by_status[SUCCESSFUL]} of {n} runs successful, {by_status[FAILED]} failed, "
             f"{by_status[DISMISSED]} dismissed, {n - done} to go"

@@ -292,6 +292,31 @@ def test_sweep_all_failed_and_dismissed_parent(store):
     assert store.get(other.id).status == "failed"
 
 
+def test_dismissed_and_released_runs_show_in_the_parent(store):
+    parent, _ = store.submit("sweep", {})
+    store.claim("w")
+    store.spawn_children(parent.id, "w", [("simulate", {"i": i}) for i in range(3)])
+    done, running = store.claim("w1"), store.claim("w2")
+    store.complete(done.id, "w1", {"summary": {}})
+    store.heartbeat(running.id, "w2", 60)
+    p = store.get(parent.id)
+    assert p.outputs["counts"]["running"] == 1 and p.progress == pytest.approx(160 / 3)
+    # a worker shutting down gives its run back: the parent sees it queued again
+    assert store.release(running.id, "w2", "shutdown")
+    p = store.get(parent.id)
+    assert p.outputs["counts"]["running"] == 0 and p.outputs["counts"]["accepted"] == 2
+    assert [r["status"] for r in p.outputs["runs"]] == ["successful", "accepted", "accepted"]
+    assert p.progress == pytest.approx(100 / 3) and "2 to go" in p.message
+    # dismissing the sweep: its runs and counts show the dismissed runs
+    store.claim("w3")
+    store.dismiss(parent.id)
+    p = store.get(parent.id)
+    assert p.status == "dismissed"
+    assert [r["status"] for r in p.outputs["runs"]] == ["successful", "dismissed", "dismissed"]
+    assert p.outputs["counts"] == {"accepted": 0, "running": 0, "successful": 1, "failed": 0,
+                                   "dismissed": 2}
+
+
 def test_empty_sweep_is_successful(store):
     parent, _ = store.submit("sweep", {})
     store.claim("w")
