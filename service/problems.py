@@ -11,8 +11,8 @@ exception into a problem document::
 
 Validation problems (422) add ``errors``: one entry per bad field, with its
 dotted path (``inputs.D``) and the reason. Limit problems (413: the body,
-or the job's particles, steps or sweep runs) add ``limit``: the name of the
-limit, the value asked and the maximum. The ``type`` URIs of the
+or the job's particles, steps, output frames or sweep runs) add ``limit``:
+the name of the limit, the value asked and the maximum. The ``type`` URIs of the
 OGC API - Processes exceptions are used where the standard names one.
 """
 

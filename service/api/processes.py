@@ -37,7 +37,7 @@ router = APIRouter(tags=["processes"])
 
 PROBLEMS = {
     404: {"model": problems.ProblemDocument, "description": "no such process"},
-    413: {"model": problems.ProblemDocument, "description": "over a configured limit (body, particles, steps, sweep runs)"},
+    413: {"model": problems.ProblemDocument, "description": "over a configured limit (body, particles, steps, output frames, sweep runs)"},
     422: {"model": problems.ProblemDocument, "description": "invalid inputs, each bad field named"},
 }
 
