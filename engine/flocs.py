@@ -75,8 +75,3 @@ def label_flocs(positions: np.ndarray, D: float, Lx: float, Ly: float) -> tuple[
     labels = np.empty(len(x), np.int64)
     n_f = label_from_pairs(x, nl.start, nl.nbr, nl.shift, bond_distance(D), labels)
     return labels.astype(np.int32), int(n_f)
-
-
-def floc_sizes(labels: np.ndarray) -> np.ndarray:
-    """Particles per floc, indexed by label."""
-    return np.bincount(np.asarray(labels))

@@ -177,9 +177,10 @@ def rebuild_list(x, Lx, Ly, rc, start, nbr, shift, spring, kn, n_pairs):
 class VerletList:
     """Owner of the list arrays (Python side); the kernel rebuilds in place."""
 
-    def __init__(self, n_particles: int, expected_per_particle: int = 8):
+    def __init__(self, n_particles: int, capacity: int | None = None):
+        """capacity: pairs to make room for (default 8 a particle; grown on demand)."""
         self.start = np.zeros(n_particles + 1, np.int64)
-        cap = max(16, n_particles * expected_per_particle)
+        cap = max(16, 8 * n_particles if capacity is None else capacity)
         self.nbr = np.zeros(cap, np.int64)
         self.shift = np.zeros((cap, 2))
         self.spring = np.zeros(cap)

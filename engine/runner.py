@@ -21,7 +21,13 @@ from . import integrate as ig
 from .errors import SimulationError
 from .flocs import bond_distance, label_from_pairs
 from .flow import cellular_velocity_field
-from .forces import cohesion, hertz_normal, lubrication_normal, lubrication_tangential
+from .forces import (
+    cohesion,
+    hertz_normal,
+    lubrication_normal,
+    lubrication_tangential,
+    tangential_spring,
+)
 from .neighbors import VerletList
 from .placement import initial_positions
 from .result import FORCE_COMPONENTS, Result
@@ -75,10 +81,10 @@ def force_components(i, x, u, w, uf, start, nbr, shift, spring, kn_pair, prm,
                     fnc = hertz_normal(prm[ig.P_ZETA_MIN] - zeta, gn, kn_pair[k], prm[ig.P_DN])
                     ft = 0.0
                     if do_friction:
-                        ft = -(prm[ig.P_KT] * spring[k] + prm[ig.P_DT_DAMP] * (gt + wt))
-                        lim = prm[ig.P_FRICTION] * abs(fnc)
-                        if abs(ft) > lim:
-                            ft = math.copysign(lim, ft)
+                        # the stored spring, not advanced: a diagnostic only
+                        ft, _ = tangential_spring(spring[k], gt + wt, prm[ig.P_KT],
+                                                  prm[ig.P_DT_DAMP],
+                                                  prm[ig.P_FRICTION] * abs(fnc))
                     out[4, 0] += sign * (-fnc * nx - ft * ny)
                     out[4, 1] += sign * (-fnc * ny + ft * nx)
                 if do_coh:
@@ -118,8 +124,7 @@ class _State:
         self.sin_pi = np.zeros(2 * n)  # scratch of the flow evaluation
         self.cos_pi = np.zeros(2 * n)
         cap = scene.pair_capacity
-        self.nl = VerletList(n)
-        self.nl.grow(cap)
+        self.nl = VerletList(n, cap)
         self.nl.rebuild(self.x, scene.Lx, scene.Ly, scene.list_cutoff)
         self.x_ref = self.x.copy()
         self.lub_i = np.zeros(cap, np.int64)

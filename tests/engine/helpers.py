@@ -15,8 +15,7 @@ def pair_state(scene: Scene, x, u=None, w=None):
     n = len(x)
     u = np.zeros((n, 2)) if u is None else np.array(u, dtype=float)
     w = np.zeros(n) if w is None else np.array(w, dtype=float)
-    nl = VerletList(n)
-    nl.grow(scene.pair_capacity)
+    nl = VerletList(n, scene.pair_capacity)
     nl.rebuild(x, scene.Lx, scene.Ly, scene.list_cutoff)
     cap = nl.nbr.shape[0]
     return {
