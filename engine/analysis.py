@@ -21,8 +21,9 @@ N_f,int == N_f,min nothing decays and b is reported as 0.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 from scipy import optimize, stats
@@ -192,8 +193,15 @@ def _fit_b(t, y, n_int, n_min):
         return amp * np.exp(p[0] * t) + n_min - y
 
     b0 = _initial_b(t, y, n_int, n_min)
-    res = optimize.least_squares(resid, [b0], bounds=([-np.inf], [0.0]), method="trf",
-                                 x_scale=[abs(b0)], xtol=1e-12, ftol=1e-12)
+    res = optimize.least_squares(
+        resid,
+        [b0],
+        bounds=([-np.inf], [0.0]),
+        method="trf",
+        x_scale=[abs(b0)],
+        xtol=1e-12,
+        ftol=1e-12,
+    )
     b = min(float(res.x[0]), 0.0)
     se = _se_from_jac(res)
     rms = float(np.sqrt(np.mean(res.fun**2)))
@@ -209,12 +217,18 @@ def _fit_free(t, y, n_int, n_min, n_particles):
     lo = [1.0, 1.0, -np.inf]
     hi = [float(n_particles), float(n_particles), 0.0]
     x0 = [min(max(v, lo_i + 1e-9), hi_i - 1e-9) for v, lo_i, hi_i in zip(x0, lo, hi)]
-    res = optimize.least_squares(resid, x0, bounds=(lo, hi), method="trf",
-                                 x_scale=[n_particles, n_particles, abs(b0)])
+    res = optimize.least_squares(
+        resid, x0, bounds=(lo, hi), method="trf", x_scale=[n_particles, n_particles, abs(b0)]
+    )
     se = _se_from_jac(res)
     rms = float(np.sqrt(np.mean(res.fun**2)))
-    return (float(res.x[0]), float(res.x[1]), min(float(res.x[2]), 0.0),
-            None if se is None else float(se[2]), rms)
+    return (
+        float(res.x[0]),
+        float(res.x[1]),
+        min(float(res.x[2]), 0.0),
+        None if se is None else float(se[2]),
+        rms,
+    )
 
 
 # ------------------------------------------------------------------ log-normal
@@ -248,19 +262,31 @@ def fit_lognormal(samples, *, discrete: bool = False) -> dict:
         raise ValueError("samples must be integers when discrete=True")
     values, counts = np.unique(k, return_counts=True)
     if values.size == 1:
-        return {"mu": math.log(values[0]), "sigma": 0.0, "ks": 0.0, "r2": 1.0,
-                "n_samples": int(x.size), "discrete": True}
+        return {
+            "mu": math.log(values[0]),
+            "sigma": 0.0,
+            "ks": 0.0,
+            "r2": 1.0,
+            "n_samples": int(x.size),
+            "discrete": True,
+        }
 
     def probs(m, s, vals):
         upper = stats.norm.cdf((np.log(vals + 0.5) - m) / s)
-        lower = np.where(vals <= 1, 0.0, stats.norm.cdf((np.log(np.maximum(vals - 0.5, 1e-300)) - m) / s))
+        lower = np.where(
+            vals <= 1, 0.0, stats.norm.cdf((np.log(np.maximum(vals - 0.5, 1e-300)) - m) / s)
+        )
         return np.clip(upper - lower, 1e-300, None)
 
     def nll(p):
         return -float(np.sum(counts * np.log(probs(p[0], math.exp(p[1]), values))))
 
-    res = optimize.minimize(nll, [mu, math.log(max(sigma, 0.05))], method="Nelder-Mead",
-                            options={"xatol": 1e-7, "fatol": 1e-9, "maxiter": 4000})
+    res = optimize.minimize(
+        nll,
+        [mu, math.log(max(sigma, 0.05))],
+        method="Nelder-Mead",
+        options={"xatol": 1e-7, "fatol": 1e-9, "maxiter": 4000},
+    )
     mu, sigma = float(res.x[0]), float(math.exp(res.x[1]))
     grid = np.arange(1, values.max() + 1)
     p_grid = probs(mu, sigma, grid)
@@ -270,8 +296,14 @@ def fit_lognormal(samples, *, discrete: bool = False) -> dict:
     ss_res = float(np.sum((emp - p_grid) ** 2))
     ss_tot = float(np.sum((emp - emp.mean()) ** 2))
     r2 = 1.0 - ss_res / ss_tot if ss_tot > 0 else 1.0
-    return {"mu": mu, "sigma": sigma, "ks": ks, "r2": float(r2), "n_samples": int(x.size),
-            "discrete": True}
+    return {
+        "mu": mu,
+        "sigma": sigma,
+        "ks": ks,
+        "r2": float(r2),
+        "n_samples": int(x.size),
+        "discrete": True,
+    }
 
 
 def size_distribution(labels, t, window: tuple[float, float]) -> dict:
@@ -409,13 +441,15 @@ def ensemble(summaries: Sequence[dict]) -> dict:
             curves = np.asarray([s["n_f"] for s in summaries], dtype=float)
             out["t"] = list(grids[0])
             out["n_f_mean"] = curves.mean(axis=0).tolist()
-            out["n_f_std"] = (curves.std(axis=0, ddof=1) if len(summaries) > 1
-                              else np.zeros(curves.shape[1])).tolist()
+            out["n_f_std"] = (
+                curves.std(axis=0, ddof=1) if len(summaries) > 1 else np.zeros(curves.shape[1])
+            ).tolist()
             n = summaries[0].get("n_particles")
             window = summaries[0].get("window")
             if n is not None and len(grids[0]) >= 3:
-                out["fit_of_mean"] = fit_nf(grids[0], curves.mean(axis=0), n,
-                                            None if window is None else tuple(window)).as_dict()
+                out["fit_of_mean"] = fit_nf(
+                    grids[0], curves.mean(axis=0), n, None if window is None else tuple(window)
+                ).as_dict()
     if first:
         rec = {k: first[k] for k in PARAMETER_KEYS if k in first}
         rec.update({"n_f_min": out["n_f_min"]["mean"], "b": out["b"]["mean"]})

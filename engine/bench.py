@@ -24,7 +24,6 @@ import platform
 import statistics
 import time
 
-
 CASES = {
     "N=50 (D=0.1)": dict(N=50, D=0.1, St=0.1, Co=5e-4, t_end=40.0),
     "N~440 (D=0.04, phi=0.09)": dict(D=0.04, phi=0.09, St=0.1, Co=5e-4, t_end=4.0),
@@ -52,8 +51,14 @@ def cold_compile_seconds() -> float:
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         code = "from floclab.engine.runner import warm_up; print(warm_up())"
-        out = subprocess.run([sys.executable, "-c", code], env=env, check=True,
-                             capture_output=True, text=True, timeout=600)
+        out = subprocess.run(
+            [sys.executable, "-c", code],
+            env=env,
+            check=True,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
     return float(out.stdout.strip().splitlines()[-1])
 
 
@@ -65,8 +70,11 @@ def run(repeat: int = 3, quick: bool = False, cold_compile: bool = True) -> dict
     cold = cold_compile_seconds() if cold_compile else None
     compile_s = warm_up()
     out: dict = {
-        "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(),
-                    "processor": platform.processor() or platform.machine()},
+        "machine": {
+            "python": platform.python_version(),
+            "cpu_count": os.cpu_count(),
+            "processor": platform.processor() or platform.machine(),
+        },
         "cold_compile_seconds": cold,
         "compile_or_cache_load_seconds": compile_s,
         "repeat": repeat,
@@ -82,7 +90,9 @@ def run(repeat: int = 3, quick: bool = False, cold_compile: bool = True) -> dict
             rates.append(rate)
             walls.append(wall)
         out["cases"][name] = {
-            "N": scene.n_particles, "dt": scene.time_step, "steps": stats["steps"],
+            "N": scene.n_particles,
+            "dt": scene.time_step,
+            "steps": stats["steps"],
             "median_particle_steps_per_second": statistics.median(rates),
             "median_wall_seconds": statistics.median(walls),
             "neighbor_rebuilds": stats["neighbor_rebuilds"],
@@ -92,35 +102,44 @@ def run(repeat: int = 3, quick: bool = False, cold_compile: bool = True) -> dict
     for _ in range(repeat):
         wall, rate, stats = _time(paper)
         walls.append(wall)
-    out["paper_run"] = {"scene": paper.model_dump(exclude_none=True), "steps": stats["steps"],
-                        "median_wall_seconds": statistics.median(walls),
-                        "particle_steps_per_second": paper.n_particles * stats["steps"]
-                        / statistics.median(walls)}
+    out["paper_run"] = {
+        "scene": paper.model_dump(exclude_none=True),
+        "steps": stats["steps"],
+        "median_wall_seconds": statistics.median(walls),
+        "particle_steps_per_second": paper.n_particles * stats["steps"] / statistics.median(walls),
+    }
     return out
 
 
 def format_table(res: dict) -> str:
     cold = res.get("cold_compile_seconds")
-    lines = [(f"compilation from scratch: {cold:.1f} s; " if cold is not None else "")
-             + f"load from numba's cache: {res['compile_or_cache_load_seconds']:.2f} s "
-             f"(both excluded below); medians of {res['repeat']} runs, one core"]
+    lines = [
+        (f"compilation from scratch: {cold:.1f} s; " if cold is not None else "")
+        + f"load from numba's cache: {res['compile_or_cache_load_seconds']:.2f} s "
+        f"(both excluded below); medians of {res['repeat']} runs, one core"
+    ]
     lines.append(f"{'case':28s} {'N':>6s} {'steps':>8s} {'Mparticle-steps/s':>18s} {'wall s':>8s}")
     for name, c in res["cases"].items():
-        lines.append(f"{name:28s} {c['N']:6d} {c['steps']:8d} "
-                     f"{c['median_particle_steps_per_second'] / 1e6:18.2f} "
-                     f"{c['median_wall_seconds']:8.3f}")
+        lines.append(
+            f"{name:28s} {c['N']:6d} {c['steps']:8d} "
+            f"{c['median_particle_steps_per_second'] / 1e6:18.2f} "
+            f"{c['median_wall_seconds']:8.3f}"
+        )
     p = res["paper_run"]
-    lines.append(f"complete paper run (N=50, D=0.1, St=0.1, Co=5e-4, t_end="
-                 f"{p['scene']['t_end']:g}): {p['median_wall_seconds']:.2f} s wall, "
-                 f"{p['particle_steps_per_second'] / 1e6:.2f} M particle-steps/s")
+    lines.append(
+        f"complete paper run (N=50, D=0.1, St=0.1, Co=5e-4, t_end="
+        f"{p['scene']['t_end']:g}): {p['median_wall_seconds']:.2f} s wall, "
+        f"{p['particle_steps_per_second'] / 1e6:.2f} M particle-steps/s"
+    )
     return "\n".join(lines)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=int, default=3, help="timed runs per case (median)")
     parser.add_argument("--quick", action="store_true", help="runs 10x shorter (smoke test)")
-    parser.add_argument("--no-cold", action="store_true",
-                        help="skip timing a from-scratch compilation (~10-20 s)")
+    parser.add_argument(
+        "--no-cold", action="store_true", help="skip timing a from-scratch compilation (~10-20 s)"
+    )
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 

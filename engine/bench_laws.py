@@ -19,12 +19,15 @@ import time
 import numpy as np
 
 
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--points", type=int, default=1_000_000, help="input points (1e6)")
     parser.add_argument("--repeat", type=int, default=3, help="timed calls, best reported")
-    parser.add_argument("--model", choices=["winterwerp", "kuprenas", "paper", "all"],
-                        default="paper", help="calibration model")
+    parser.add_argument(
+        "--model",
+        choices=["winterwerp", "kuprenas", "paper", "all"],
+        default="paper",
+        help="calibration model",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print JSON")
 
@@ -50,6 +53,7 @@ def _inputs(n: int, seed: int) -> dict:
 def run(args=None, as_json: bool = False, **kwargs) -> dict:
     """Run the benchmark; ``args`` an argparse Namespace, or keyword arguments."""
     from . import calibrate, laws  # lazily: `floclab --help` should not load scipy
+
     opts = {"points": 1_000_000, "repeat": 3, "model": "paper", "seed": 0}
     if args is not None:
         opts.update({k: getattr(args, k) for k in opts if hasattr(args, k)})
@@ -76,23 +80,29 @@ def run(args=None, as_json: bool = False, **kwargs) -> dict:
     for model in models:
         t0 = time.perf_counter()
         res = calibrate.calibrate({"model": model, "use_lab_data": True})
-        report["calibration"].append({
-            "model": model,
-            "wall_s": time.perf_counter() - t0,
-            "coefficients": res["coefficients"],
-            "residual_rms_um": res["residual_rms_um"],
-            "nfev": res["nfev"],
-        })
+        report["calibration"].append(
+            {
+                "model": model,
+                "wall_s": time.perf_counter() - t0,
+                "coefficients": res["coefficients"],
+                "residual_rms_um": res["residual_rms_um"],
+                "nfev": res["nfev"],
+            }
+        )
     if as_json:
         print(json.dumps(report, indent=1))
     else:
         law = report["law"]
-        print(f"paper law, {law['points']:,} physical points in one call: "
-              f"{law['wall_s'] * 1e3:.1f} ms ({law['points_per_s'] / 1e6:.1f} M points/s)")
+        print(
+            f"paper law, {law['points']:,} physical points in one call: "
+            f"{law['wall_s'] * 1e3:.1f} ms ({law['points_per_s'] / 1e6:.1f} M points/s)"
+        )
         for c in report["calibration"]:
             coefs = ", ".join(f"{k}={v:.4g}" for k, v in c["coefficients"].items())
-            print(f"calibration {c['model']} on the lab series: {c['wall_s']:.3f} s "
-                  f"({c['nfev']} evaluations; {coefs}; rms {c['residual_rms_um']:.3g} um)")
+            print(
+                f"calibration {c['model']} on the lab series: {c['wall_s']:.3f} s "
+                f"({c['nfev']} evaluations; {coefs}; rms {c['residual_rms_um']:.3g} um)"
+            )
     return report
 
 

@@ -30,8 +30,9 @@ from __future__ import annotations
 import csv
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -72,9 +73,11 @@ def shared_data_dir() -> Path:
     env = os.environ.get("FLOCLAB_SHARED_DATA")
     if env:
         return Path(env)
-    candidates = [Path(__file__).resolve().parent.parent.parent / "shared" / "data",
-                  Path.cwd().resolve().parent / "shared" / "data",
-                  Path.cwd().resolve() / "shared" / "data"]
+    candidates = [
+        Path(__file__).resolve().parent.parent.parent / "shared" / "data",
+        Path.cwd().resolve().parent / "shared" / "data",
+        Path.cwd().resolve() / "shared" / "data",
+    ]
     for folder in candidates:
         if (folder / LAB_FILE).is_file():
             return folder
@@ -157,7 +160,7 @@ class CalibrationRequest(BaseModel):
     late_fraction: float = Field(0.1, gt=0, le=1, description="share of the span called late")
 
     @model_validator(mode="after")
-    def _complete(self) -> "CalibrationRequest":
+    def _complete(self) -> CalibrationRequest:
         if self.use_lab_data:
             if self.t is not None or self.D is not None:
                 raise ValueError("give either use_lab_data or the series t and D, not both")
@@ -165,7 +168,9 @@ class CalibrationRequest(BaseModel):
             if self.t is None or self.D is None:
                 raise ValueError("t and D: give the measured series (or use_lab_data=true)")
             if len(self.t) != len(self.D) or len(self.t) < 3:
-                raise ValueError(f"t and D must have the same length >= 3 ({len(self.t)}, {len(self.D)})")
+                raise ValueError(
+                    f"t and D must have the same length >= 3 ({len(self.t)}, {len(self.D)})"
+                )
             if not all(math.isfinite(v) for v in self.t + self.D):
                 raise ValueError("t and D must be finite")
             if any(v <= 0 for v in self.D):
@@ -226,7 +231,9 @@ def _resolved(req: CalibrationRequest) -> dict:
 def _curve_factory(model: str, inp: dict, t0: float, D0_um: float) -> Callable:
     """theta (coefficients) -> model D [um] at times t [s]."""
     if model in ("winterwerp", "kuprenas"):
-        base = {k: inp[k] for k in ("G", "c", "D_p", "rho_p", "mu", "rho_f", "n_f", "F_y", "p", "q")}
+        base = {
+            k: inp[k] for k in ("G", "c", "D_p", "rho_p", "mu", "rho_f", "n_f", "F_y", "p", "q")
+        }
         if model == "kuprenas":
             base["c2"] = inp["c2"]
 
@@ -236,8 +243,14 @@ def _curve_factory(model: str, inp: dict, t0: float, D0_um: float) -> Callable:
 
         return curve
     dim = units.to_dimensionless(
-        G=inp["G"], rho_f=inp["rho_f"], mu=inp["mu"], D_p=inp["D_p"], rho_p=inp["rho_p"],
-        A_H=inp["A_H"], c=inp["c"], W=inp["W"],
+        G=inp["G"],
+        rho_f=inp["rho_f"],
+        mu=inp["mu"],
+        D_p=inp["D_p"],
+        rho_p=inp["rho_p"],
+        A_H=inp["A_H"],
+        c=inp["c"],
+        W=inp["W"],
     )
     args = [dim[k] for k in ("St", "Co", "D", "phi", "rho_s", "W")]
     nmax1 = float(laws.n_max(*args, floor=False))  # the bare law at a1 = 1 (may be < 1)
@@ -249,8 +262,12 @@ def _curve_factory(model: str, inp: dict, t0: float, D0_um: float) -> Callable:
         nb = laws.nbar((np.asarray(t) - t0) / dim["T"], nmax, theta[1] * b1, n_int)
         return laws.floc_diameter(nb, inp["D_p"] * 1e6, inp["n_f"])
 
-    curve.scales = {"N_max_at_a1_1": nmax1, "b_at_a2_1": b1, "T_s": dim["T"],
-                    "dimensionless": {k: float(dim[k]) for k in ("St", "Co", "D", "phi", "rho_s", "W")}}
+    curve.scales = {
+        "N_max_at_a1_1": nmax1,
+        "b_at_a2_1": b1,
+        "T_s": dim["T"],
+        "dimensionless": {k: float(dim[k]) for k in ("St", "Co", "D", "phi", "rho_s", "W")},
+    }
     return curve
 
 
@@ -274,9 +291,14 @@ def _start(model, inp, curve, t, D_um, t0, late):
         a1 = n_late / curve.scales["N_max_at_a1_1"]
         cands = [(a1, a2) for a2 in np.logspace(-3, 6, 28)]
     else:
-        base = closures.FlocModel(k_A=1.0, k_B=1.0, **{k: inp[k] for k in (
-            "G", "c", "D_p", "rho_p", "mu", "rho_f", "n_f", "F_y", "p", "q")},
-            c2=inp["c2"] if model == "kuprenas" else None)
+        base = closures.FlocModel(
+            k_A=1.0,
+            k_B=1.0,
+            **{
+                k: inp[k] for k in ("G", "c", "D_p", "rho_p", "mu", "rho_f", "n_f", "F_y", "p", "q")
+            },
+            c2=inp["c2"] if model == "kuprenas" else None,
+        )
         k_A = PAPER_START[model]["k_A"]
         k_B = k_A * float(base.growth(D_late * 1e-6) / base.breakup(D_late * 1e-6))
         cands = [(k_A * s, k_B * s) for s in np.logspace(-2.5, 2.5, 16)]
@@ -314,14 +336,17 @@ def calibrate(request: CalibrationRequest | dict) -> dict:
         x0 = _start(model, inp, curve, t, D_um, t0, late)
 
     if request.loss == "log":
+
         def resid(x):
             return np.log(curve(np.exp(x), t) / D_um)
     else:
+
         def resid(x):
             return curve(np.exp(x), t) - D_um
 
-    fit = optimize.least_squares(resid, x0, method="trf", x_scale=1.0, diff_step=1e-4,
-                                 xtol=1e-10, ftol=1e-10, max_nfev=400)
+    fit = optimize.least_squares(
+        resid, x0, method="trf", x_scale=1.0, diff_step=1e-4, xtol=1e-10, ftol=1e-10, max_nfev=400
+    )
     theta = np.exp(fit.x)
     J = fit.jac
     dof = t.size - 2
@@ -365,13 +390,19 @@ def calibrate(request: CalibrationRequest | dict) -> dict:
         "inputs": {k: v for k, v in inp.items() if v is not None},
     }
     if model == "paper":
-        nmax = float(laws.n_max(*[curve.scales["dimensionless"][k] for k in
-                                  ("St", "Co", "D", "phi", "rho_s", "W")], a1=theta[0]))
+        nmax = float(
+            laws.n_max(
+                *[curve.scales["dimensionless"][k] for k in ("St", "Co", "D", "phi", "rho_s", "W")],
+                a1=theta[0],
+            )
+        )
         out["equilibrium_um"] = float(laws.floc_diameter(nmax, inp["D_p"] * 1e6, inp["n_f"]))
         out["dimensionless"] = curve.scales["dimensionless"]
     else:
         kw = {k: inp[k] for k in ("G", "c", "D_p", "rho_p", "mu", "rho_f", "n_f", "F_y", "p", "q")}
-        m = closures.FlocModel(k_A=theta[0], k_B=theta[1], c2=inp["c2"] if model == "kuprenas" else None, **kw)
+        m = closures.FlocModel(
+            k_A=theta[0], k_B=theta[1], c2=inp["c2"] if model == "kuprenas" else None, **kw
+        )
         out["equilibrium_um"] = m.equilibrium() * 1e6
     if model != "kuprenas":
         out["inputs"].pop("c2", None)

@@ -33,8 +33,10 @@ class ProgressBar:
         filled = int(self.width * min(fraction, 1.0))
         elapsed = now - self.t0
         eta = elapsed * (1 - fraction) / fraction if fraction > 0 else float("nan")
-        self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] {100 * fraction:5.1f}%"
-                          f"  t={t:9.3f}  {elapsed:7.1f}s elapsed, ~{eta:6.1f}s left ")
+        self.stream.write(
+            f"\r[{'#' * filled}{'.' * (self.width - filled)}] {100 * fraction:5.1f}%"
+            f"  t={t:9.3f}  {elapsed:7.1f}s elapsed, ~{eta:6.1f}s left "
+        )
         self.stream.flush()
 
     def close(self) -> None:
@@ -101,10 +103,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         summary = run_summary(result)
         Path(args.summary).write_text(json.dumps(summary, indent=1))
     st = result.stats
-    print(f"{'stopped' if not result.completed else 'done'}: N={scene.n_particles} "
-          f"t={result.t[-1]:g} steps={st['steps']} N_f {result.n_f[0]} -> {result.n_f[-1]} "
-          f"({st['wall_seconds']:.2f} s, {st['particle_steps_per_second'] / 1e6:.1f} M "
-          f"particle-steps/s)" + (f" -> {args.out}" if args.out else ""))
+    print(
+        f"{'stopped' if not result.completed else 'done'}: N={scene.n_particles} "
+        f"t={result.t[-1]:g} steps={st['steps']} N_f {result.n_f[0]} -> {result.n_f[-1]} "
+        f"({st['wall_seconds']:.2f} s, {st['particle_steps_per_second'] / 1e6:.1f} M "
+        f"particle-steps/s)" + (f" -> {args.out}" if args.out else "")
+    )
     return 0 if result.completed else 130
 
 
@@ -126,19 +130,23 @@ def cmd_study(args: argparse.Namespace) -> int:
     from . import studies
 
     if args.study == "tc":
-        res = studies.contact_time_study(seeds=args.seeds, t_end=args.t_end,
-                                         tc_over_d=tuple(args.tc_over_d))
+        res = studies.contact_time_study(
+            seeds=args.seeds, t_end=args.t_end, tc_over_d=tuple(args.tc_over_d)
+        )
     else:
-        res = studies.time_step_study(seeds=args.seeds, t_end=args.t_end,
-                                      substeps=tuple(args.substeps))
+        res = studies.time_step_study(
+            seeds=args.seeds, t_end=args.t_end, substeps=tuple(args.substeps)
+        )
     print(json.dumps(res, indent=2) if args.json else studies.format_study(res))
     return 0
 
 
 def register(subparsers) -> None:
     run = subparsers.add_parser(
-        "run", help="run one scene locally (progress bar; writes H5MD and a JSON summary)",
-        description="Run SCENE.json locally. Ctrl-C stops between chunks and keeps the frames.")
+        "run",
+        help="run one scene locally (progress bar; writes H5MD and a JSON summary)",
+        description="Run SCENE.json locally. Ctrl-C stops between chunks and keeps the frames.",
+    )
     run.add_argument("scene", nargs="?", help="scene JSON file ('-' for stdin)")
     run.add_argument("--out", help="trajectory file to write (H5MD, .h5)")
     run.add_argument("--summary", help="JSON summary to write (n_f, t, n_f_min, b, t_char, gap)")

@@ -21,11 +21,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence, TextIO
+from typing import TextIO
 
 from pydantic import ValidationError
-
 
 
 def register(subparsers) -> None:
@@ -110,6 +110,7 @@ def _table(rows: Sequence[tuple[str, object]], out: TextIO) -> None:
 def analyze_results(results, names=None, *, as_json=False, plot_dir=None, out=sys.stdout) -> dict:
     """Summaries (and ensemble for several) of Result objects; prints, plots, returns."""
     from . import analysis, plots  # lazily: scipy and matplotlib are slow to import
+
     names = names or [f"run{i}" for i in range(len(results))]
     summaries = [analysis.summarize(r) for r in results]
     report = {"runs": dict(zip(names, summaries))}
@@ -120,8 +121,9 @@ def analyze_results(results, names=None, *, as_json=False, plot_dir=None, out=sy
         plot_dir.mkdir(parents=True, exist_ok=True)
         for name, s in zip(names, summaries):
             plots.plot_nf(s["t"], s["n_f"], s["fit"], title=name, path=plot_dir / f"{name}_nf.png")
-            plots.plot_size_distribution(s["size_distribution"], title=name,
-                                         path=plot_dir / f"{name}_fsd.png")
+            plots.plot_size_distribution(
+                s["size_distribution"], title=name, path=plot_dir / f"{name}_fsd.png"
+            )
     if as_json:
         print(json.dumps(report, indent=1), file=out)
         return report
@@ -162,8 +164,9 @@ def cmd_analyze(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) ->
         from .h5md import read_result  # written by the storage session
 
         results = [read_result(path) for path in args.runs]
-        analyze_results(results, [p.stem for p in args.runs], as_json=args.json,
-                        plot_dir=args.plot_dir, out=out)
+        analyze_results(
+            results, [p.stem for p in args.runs], as_json=args.json, plot_dir=args.plot_dir, out=out
+        )
     except (ValueError, OSError, ValidationError) as err:
         return _fail(err, err_out)
     return 0
@@ -175,8 +178,14 @@ def predict_body(args) -> dict:
     if args.json_file is not None:
         body = json.loads(Path(args.json_file).read_text())
         return body.get("inputs", body) if isinstance(body, dict) else body
-    dim_flags = {"St": args.St, "Co": args.Co, "D": args.D, "phi": args.phi,
-                 "rho_s": args.rho_s, "N": args.N}
+    dim_flags = {
+        "St": args.St,
+        "Co": args.Co,
+        "D": args.D,
+        "phi": args.phi,
+        "rho_s": args.rho_s,
+        "N": args.N,
+    }
     body: dict = {"n_f": args.n_f, "a1": args.a1, "a2": args.a2, "law": args.law, "n_t": args.n_t}
     if args.t is not None:
         body["t"] = args.t
@@ -187,12 +196,22 @@ def predict_body(args) -> dict:
         if args.W is not None:
             body["dimensionless"]["W"] = args.W
         return body
-    phys = {"G": args.G, "rho_p": args.rho_p, "rho_f": args.rho_f, "mu": args.mu,
-            "A_H": args.A_H, "W": args.W}
-    phys["c"] = args.c if args.c is not None else (
-        args.c_mg_l * 1e-3 if args.c_mg_l is not None else None)
-    phys["D_p"] = args.D_p if args.D_p is not None else (
-        args.D_p_um * 1e-6 if args.D_p_um is not None else None)
+    phys = {
+        "G": args.G,
+        "rho_p": args.rho_p,
+        "rho_f": args.rho_f,
+        "mu": args.mu,
+        "A_H": args.A_H,
+        "W": args.W,
+    }
+    phys["c"] = (
+        args.c if args.c is not None else (args.c_mg_l * 1e-3 if args.c_mg_l is not None else None)
+    )
+    phys["D_p"] = (
+        args.D_p
+        if args.D_p is not None
+        else (args.D_p_um * 1e-6 if args.D_p_um is not None else None)
+    )
     body["physical"] = {k: v for k, v in phys.items() if v is not None}
     return body
 
@@ -207,8 +226,12 @@ def _predict_remote(url: str, body: dict) -> dict:
     token = os.environ.get("FLOCLAB_API_TOKEN")
     if token:
         headers["Authorization"] = f"Bearer {token}"
-    resp = httpx.post(url.rstrip("/") + "/processes/predict/execution", json={"inputs": body},
-                      headers=headers, timeout=60.0)
+    resp = httpx.post(
+        url.rstrip("/") + "/processes/predict/execution",
+        json={"inputs": body},
+        headers=headers,
+        timeout=60.0,
+    )
     if resp.status_code >= 400:
         try:
             problem = resp.json()
@@ -228,6 +251,7 @@ def _predict_remote(url: str, body: dict) -> dict:
 
 def cmd_predict(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) -> int:
     from . import laws, plots  # lazily: scipy and matplotlib are slow to import
+
     try:
         body = predict_body(args)
         if args.server:
@@ -258,8 +282,11 @@ def cmd_predict(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) ->
     for w in result.get("warnings", []):
         print(f"warning: {w}", file=out)
     ts, ds = (result["t_s"], result["D_f_um"]) if physical else (result["t"], result["D_f"])
-    print(f"{'t [s]' if physical else 't [L/U0]':>14}  {'D_f [um]' if physical else 'D_f [L]':>12}  "
-          f"{'Nbar':>10}", file=out)
+    print(
+        f"{'t [s]' if physical else 't [L/U0]':>14}  {'D_f [um]' if physical else 'D_f [L]':>12}  "
+        f"{'Nbar':>10}",
+        file=out,
+    )
     for t, d, n in zip(ts, ds, result["Nbar"]):
         print(f"{t:>14.6g}  {d:>12.6g}  {n:>10.5g}", file=out)
     return 0
@@ -269,10 +296,20 @@ def cmd_predict(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) ->
 def calibration_requests(args) -> list[dict]:
     """CalibrationRequest dicts described by the calibrate flags."""
     from . import calibrate  # lazily: scipy and matplotlib are slow to import
+
     models = ["winterwerp", "kuprenas", "paper"] if args.model == "all" else [args.model]
     base: dict = {"loss": args.loss}
-    for flag, key in (("G", "G"), ("c", "c"), ("D_p", "D_p"), ("rho_p", "rho_p"), ("n_f", "n_f"),
-                      ("c2", "c2"), ("t0", "t0"), ("D0", "D0"), ("F_y", "F_y")):
+    for flag, key in (
+        ("G", "G"),
+        ("c", "c"),
+        ("D_p", "D_p"),
+        ("rho_p", "rho_p"),
+        ("n_f", "n_f"),
+        ("c2", "c2"),
+        ("t0", "t0"),
+        ("D0", "D0"),
+        ("F_y", "F_y"),
+    ):
         v = getattr(args, flag)
         if v is not None:
             base[key] = v
@@ -287,6 +324,7 @@ def calibration_requests(args) -> list[dict]:
 
 def cmd_calibrate(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) -> int:
     from . import calibrate, plots  # lazily: scipy and matplotlib are slow to import
+
     try:
         results = [calibrate.calibrate(req) for req in calibration_requests(args)]
     except (ValueError, OSError, ValidationError, RuntimeError) as err:
@@ -297,12 +335,24 @@ def cmd_calibrate(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) 
     if args.json:
         print(json.dumps(results, indent=1), file=out)
         return 0
-    print(f"{'model':<11} {'coef':<4} {'value':>12} {'std err':>11} {'rms [um]':>9} "
-          f"{'D_eq [um]':>10} {'late err':>9}", file=out)
+    print(
+        f"{'model':<11} {'coef':<4} {'value':>12} {'std err':>11} {'rms [um]':>9} "
+        f"{'D_eq [um]':>10} {'late err':>9}",
+        file=out,
+    )
     for r in results:
         for i, (k, v) in enumerate(r["coefficients"].items()):
-            tail = (f"{r['residual_rms_um']:>9.3g} {r['equilibrium_um']:>10.4g} "
-                    f"{100 * r['late_time']['rel_error']:>8.2f}%") if i == 0 else ""
-            print(f"{r['model'] if i == 0 else '':<11} {k:<4} {v:>12.5g} "
-                  f"{r['standard_errors'][k]:>11.3g} {tail}", file=out)
+            tail = (
+                (
+                    f"{r['residual_rms_um']:>9.3g} {r['equilibrium_um']:>10.4g} "
+                    f"{100 * r['late_time']['rel_error']:>8.2f}%"
+                )
+                if i == 0
+                else ""
+            )
+            print(
+                f"{r['model'] if i == 0 else '':<11} {k:<4} {v:>12.5g} "
+                f"{r['standard_errors'][k]:>11.3g} {tail}",
+                file=out,
+            )
     return 0

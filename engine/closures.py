@@ -59,7 +59,7 @@ class FlocModel(BaseModel):
     c2: float | None = Field(None, ge=0, description="Kuprenas q = q0 + c2 D/eta; None: Winterwerp")
 
     @model_validator(mode="after")
-    def _finite(self) -> "FlocModel":
+    def _finite(self) -> FlocModel:
         for name, value in self.model_dump().items():
             if isinstance(value, float) and not math.isfinite(value):
                 raise ValueError(f"{name} must be finite, got {value}")
@@ -98,13 +98,24 @@ class FlocModel(BaseModel):
     def _growth_u(self, u):
         n_f = self.n_f
         D = self.D_p + u
-        return (self.k_A / n_f) * (self.D_p ** (n_f - 3.0) / self.rho_p) * self.G * self.c * D ** (4.0 - n_f)
+        return (
+            (self.k_A / n_f)
+            * (self.D_p ** (n_f - 3.0) / self.rho_p)
+            * self.G
+            * self.c
+            * D ** (4.0 - n_f)
+        )
 
     def _breakup_u(self, u):
         D = self.D_p + u
         q = self.q_of(D)
-        return ((self.k_B / self.n_f) * (self.mu / self.F_y) ** q * (u / self.D_p) ** self.p_eff
-                * self.G ** (q + 1.0) * D ** (2.0 * q + 1.0))
+        return (
+            (self.k_B / self.n_f)
+            * (self.mu / self.F_y) ** q
+            * (u / self.D_p) ** self.p_eff
+            * self.G ** (q + 1.0)
+            * D ** (2.0 * q + 1.0)
+        )
 
     def _z_rate(self, z):
         """d z / dt for z = ln(u / D_p) [1/s]."""
@@ -120,8 +131,11 @@ class FlocModel(BaseModel):
         dq = 0.0 if self.c2 is None else self.c2 / self.eta
         q = float(self.q_of(D))
         dg = g * (4.0 - self.n_f) / D
-        dh = h * (self.p_eff / u + (2.0 * q + 1.0) / D
-                  + dq * (math.log(self.mu / self.F_y) + math.log(self.G) + 2.0 * math.log(D)))
+        dh = h * (
+            self.p_eff / u
+            + (2.0 * q + 1.0) / D
+            + dq * (math.log(self.mu / self.F_y) + math.log(self.G) + 2.0 * math.log(D))
+        )
         return (dg - dh) - (g - h) / u
 
     def equilibrium(self) -> float:
@@ -134,8 +148,11 @@ class FlocModel(BaseModel):
 
     def equilibrium_excess(self) -> float:
         """(D_e - D_p) / D_p of the equilibrium."""
+
         def f(z):
-            return float(self._growth_u(self.D_p * math.exp(z)) - self._breakup_u(self.D_p * math.exp(z)))
+            return float(
+                self._growth_u(self.D_p * math.exp(z)) - self._breakup_u(self.D_p * math.exp(z))
+            )
 
         hi = 0.0
         while f(hi) > 0:
@@ -187,7 +204,14 @@ class FlocModel(BaseModel):
             return [[self._z_jac(float(z[0]))]]
 
         sol = integrate.solve_ivp(
-            fun, (t0, float(t[-1])), [z0], method=method, t_eval=t, rtol=rtol, atol=1e-9, jac=jac,
+            fun,
+            (t0, float(t[-1])),
+            [z0],
+            method=method,
+            t_eval=t,
+            rtol=rtol,
+            atol=1e-9,
+            jac=jac,
         )
         if not sol.success:
             raise RuntimeError(f"ODE solver {method} failed: {sol.message}")

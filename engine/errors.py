@@ -17,5 +17,3 @@ class SimulationError(RuntimeError):
         self.particles = tuple(int(p) for p in particles)
         who = f", particles {list(self.particles)}" if self.particles else ""
         super().__init__(f"{reason} at t={t:.6g} (step {step}{who})")
-
-

@@ -8,7 +8,6 @@ particle index, so equal configurations give equal label arrays.
 
 from __future__ import annotations
 
-
 import numpy as np
 from numba import njit
 

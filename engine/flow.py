@@ -25,10 +25,22 @@ INV_PI = 1.0 / math.pi
 # largest single cost of a step, so the engine reduces the argument once and
 # evaluates both polynomials (no calls, no branches, ~4x faster).
 # tests/engine/test_drag_and_flow.py checks it against math.sin/cos.
-_S = (1.58962301576546568060e-10, -2.50507477628578072866e-8, 2.75573136213857245213e-6,
-      -1.98412698295895385996e-4, 8.33333333332211858878e-3, -1.66666666666666307295e-1)
-_C = (-1.13585365213876817300e-11, 2.08757008419747316778e-9, -2.75573141792967388112e-7,
-      2.48015872888517045348e-5, -1.38888888888730564116e-3, 4.16666666666665929218e-2)
+_S = (
+    1.58962301576546568060e-10,
+    -2.50507477628578072866e-8,
+    2.75573136213857245213e-6,
+    -1.98412698295895385996e-4,
+    8.33333333332211858878e-3,
+    -1.66666666666666307295e-1,
+)
+_C = (
+    -1.13585365213876817300e-11,
+    2.08757008419747316778e-9,
+    -2.75573141792967388112e-7,
+    2.48015872888517045348e-5,
+    -1.38888888888730564116e-3,
+    4.16666666666665929218e-2,
+)
 
 
 @njit(inline="always", cache=True)
@@ -43,8 +55,11 @@ def sincospi(x):
     t = math.pi * r
     z = t * t
     s = t + t * z * (((((_S[0] * z + _S[1]) * z + _S[2]) * z + _S[3]) * z + _S[4]) * z + _S[5])
-    c = 1.0 - 0.5 * z + z * z * (((((_C[0] * z + _C[1]) * z + _C[2]) * z + _C[3]) * z
-                                  + _C[4]) * z + _C[5])
+    c = (
+        1.0
+        - 0.5 * z
+        + z * z * (((((_C[0] * z + _C[1]) * z + _C[2]) * z + _C[3]) * z + _C[4]) * z + _C[5])
+    )
     # rotate by q quarter turns, with float arithmetic only and no branches
     # (positions are random, so branches would be mispredicted half the time,
     # and float-only code lets the compiler vectorise the particle loop)
@@ -78,8 +93,10 @@ def velocity(positions: np.ndarray) -> np.ndarray:
     p = np.asarray(positions, dtype=float)
     x, y = p[..., 0], p[..., 1]
     return np.stack(
-        (INV_PI * np.sin(np.pi * x) * np.cos(np.pi * y),
-         -INV_PI * np.cos(np.pi * x) * np.sin(np.pi * y)),
+        (
+            INV_PI * np.sin(np.pi * x) * np.cos(np.pi * y),
+            -INV_PI * np.cos(np.pi * x) * np.sin(np.pi * y),
+        ),
         axis=-1,
     )
 

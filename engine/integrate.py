@@ -102,9 +102,29 @@ STATUS_CAPACITY = 3
 
 
 @njit(inline="always", cache=True)
-def pair_forces(x, u, w, F, T, start, nbr, shift, spring, kn_pair,
-                lub_i, lub_j, lub_n, lub_fac, prm, do_contact, do_friction,
-                do_lub, do_coh, info, stats):
+def pair_forces(
+    x,
+    u,
+    w,
+    F,
+    T,
+    start,
+    nbr,
+    shift,
+    spring,
+    kn_pair,
+    lub_i,
+    lub_j,
+    lub_n,
+    lub_fac,
+    prm,
+    do_contact,
+    do_friction,
+    do_lub,
+    do_coh,
+    info,
+    stats,
+):
     """Pair forces and torques of the current state into F (N,2), T (N,).
 
     Also fills the list of lubricated pairs (lub_i, lub_j, lub_n, lub_fac)
@@ -294,9 +314,34 @@ def kick(u, w, F, T, a_m, a_i):
 
 
 @njit(cache=True)
-def advance(n_steps, x, u, w, uf, F, T, x_ref, sin_pi, cos_pi, start, nbr, shift,
-            spring, kn_pair, lub_i, lub_j, lub_n, lub_fac, prm, do_contact,
-            do_friction, do_lub, do_coh, info, stats):
+def advance(
+    n_steps,
+    x,
+    u,
+    w,
+    uf,
+    F,
+    T,
+    x_ref,
+    sin_pi,
+    cos_pi,
+    start,
+    nbr,
+    shift,
+    spring,
+    kn_pair,
+    lub_i,
+    lub_j,
+    lub_n,
+    lub_fac,
+    prm,
+    do_contact,
+    do_friction,
+    do_lub,
+    do_coh,
+    info,
+    stats,
+):
     """Advance the state by n_steps complete steps (in place).
 
     On entry F, T, uf and the lubrication list must belong to the current x
@@ -341,9 +386,13 @@ def advance(n_steps, x, u, w, uf, F, T, x_ref, sin_pi, cos_pi, start, nbr, shift
         fluid_velocity(x, uf, sin_pi, cos_pi)
         if rebuild:
             for i in range(n):
-                if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1])
-                        and math.isfinite(u[i, 0]) and math.isfinite(u[i, 1])
-                        and math.isfinite(w[i])):
+                if not (
+                    math.isfinite(x[i, 0])
+                    and math.isfinite(x[i, 1])
+                    and math.isfinite(u[i, 0])
+                    and math.isfinite(u[i, 1])
+                    and math.isfinite(w[i])
+                ):
                     info[I_STATUS] = STATUS_NOT_FINITE
                     info[I_P1] = i
                     info[I_STEPS] = step + 1
@@ -358,9 +407,29 @@ def advance(n_steps, x, u, w, uf, F, T, x_ref, sin_pi, cos_pi, start, nbr, shift
             info[I_N_PAIRS] = n_pairs
             info[I_REBUILDS] += 1
             x_ref[:, :] = x
-        n_lub = pair_forces(x, u, w, F, T, start, nbr, shift, spring, kn_pair,
-                            lub_i, lub_j, lub_n, lub_fac, prm, do_contact,
-                            do_friction, do_lub, do_coh, info, stats)
+        n_lub = pair_forces(
+            x,
+            u,
+            w,
+            F,
+            T,
+            start,
+            nbr,
+            shift,
+            spring,
+            kn_pair,
+            lub_i,
+            lub_j,
+            lub_n,
+            lub_fac,
+            prm,
+            do_contact,
+            do_friction,
+            do_lub,
+            do_coh,
+            info,
+            stats,
+        )
         if n_lub < 0:
             info[I_STEPS] = step + 1
             return
@@ -380,7 +449,7 @@ def advance(n_steps, x, u, w, uf, F, T, x_ref, sin_pi, cos_pi, start, nbr, shift
 
 def parameter_array(scene) -> np.ndarray:
     """The float parameters of the kernel for a Scene (see P_* indices)."""
-    from .scene import K2_SLOPES, FRICTION
+    from .scene import FRICTION, K2_SLOPES
 
     c = scene.contact_coefficients()
     prm = np.zeros(N_PRM)

@@ -34,7 +34,8 @@ Decisions (documented in docs/analysis.md too):
 from __future__ import annotations
 
 import math
-from typing import Literal, Sequence
+from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -71,7 +72,7 @@ class PowerLaw(BaseModel):
     rms_log: float | None = Field(None, description="rms residual of ln(value)")
 
     @model_validator(mode="after")
-    def _keys(self) -> "PowerLaw":
+    def _keys(self) -> PowerLaw:
         if set(self.exponents) != set(INPUTS):
             raise ValueError(f"exponents must have exactly the keys {INPUTS}")
         return self
@@ -139,8 +140,19 @@ def _law(law: FittedLaw | None) -> FittedLaw:
     return paper_law() if law is None else law
 
 
-def n_max(St, Co, D, phi, rho_s, W=0.0, *, N=None, a1=1.0, law: FittedLaw | None = None,
-          floor: bool = True):
+def n_max(
+    St,
+    Co,
+    D,
+    phi,
+    rho_s,
+    W=0.0,
+    *,
+    N=None,
+    a1=1.0,
+    law: FittedLaw | None = None,
+    floor: bool = True,
+):
     """Equilibrium mean particles per floc N_max (dimensionless inputs; arrays).
 
     Floored at 1 (unless ``floor=False``: the bare power law) and, when N
@@ -361,10 +373,19 @@ def law_deviation(law: FittedLaw, records: Sequence[dict], *, n_worst: int = 5) 
     keep_n, keep_b, _ = exclusion_masks(cols)
     out = {}
     sims = {"N_max": cols["N"] / cols["n_f_min"], "b": cols["b"]}
-    pred_n = n_max(cols["St"], cols["Co"], cols["D"], cols["phi"], cols["rho_s"], cols["W"],
-                   N=cols["N"], law=law)
-    pred_b = b_coefficient(cols["St"], cols["Co"], cols["D"], cols["phi"], cols["rho_s"],
-                           cols["W"], law=law)
+    pred_n = n_max(
+        cols["St"],
+        cols["Co"],
+        cols["D"],
+        cols["phi"],
+        cols["rho_s"],
+        cols["W"],
+        N=cols["N"],
+        law=law,
+    )
+    pred_b = b_coefficient(
+        cols["St"], cols["Co"], cols["D"], cols["phi"], cols["rho_s"], cols["W"], law=law
+    )
     for name, keep, pred in (("N_max", keep_n, pred_n), ("b", keep_b, pred_b)):
         idx = np.flatnonzero(keep)
         if idx.size == 0:
@@ -401,12 +422,22 @@ def exclusion_masks(cols):
     excluded = []
     for i in range(N.shape[0]):
         if no_agg[i]:
-            excluded.append({"index": i, "fits": ["N_max", "b"],
-                             "reason": "n_f_min >= N: no aggregation (N_max = 1 is censored)"})
+            excluded.append(
+                {
+                    "index": i,
+                    "fits": ["N_max", "b"],
+                    "reason": "n_f_min >= N: no aggregation (N_max = 1 is censored)",
+                }
+            )
             continue
         if capped[i]:
-            excluded.append({"index": i, "fits": ["N_max"],
-                             "reason": "n_f_min <= 1: one floc, N_max = N is censored by the cap"})
+            excluded.append(
+                {
+                    "index": i,
+                    "fits": ["N_max"],
+                    "reason": "n_f_min <= 1: one floc, N_max = N is censored by the cap",
+                }
+            )
         if zero_b[i]:
             excluded.append({"index": i, "fits": ["b"], "reason": "b == 0: no measurable decay"})
     return keep_n, keep_b, excluded
@@ -480,9 +511,7 @@ class PhysicalInputs(BaseModel):
     G: float = Field(gt=0, le=1e5, description="turbulent shear rate G [1/s]")
     rho_f: float = Field(998.2, gt=0, description="fluid density [kg/m^3]")
     mu: float = Field(1.0e-3, gt=0, lt=10, description="dynamic viscosity [Pa s]")
-    D_p: float = Field(
-        gt=0, lt=1e-3, description="primary particle diameter [m] (5 um = 5e-6)"
-    )
+    D_p: float = Field(gt=0, lt=1e-3, description="primary particle diameter [m] (5 um = 5e-6)")
     rho_p: float = Field(2650.0, gt=0, description="particle density [kg/m^3]")
     A_H: float = Field(1e-20, gt=0, lt=1e-17, description="Hamaker constant [J]")
     c: float = Field(gt=0, lt=100, description="mass concentration [kg/m^3] (50 mg/l = 0.05)")
@@ -530,7 +559,7 @@ class PredictRequest(BaseModel):
     c_to_phi: Literal["volume", "spacing"] = Field("volume", description="c -> phi mapping")
 
     @model_validator(mode="after")
-    def _one_kind(self) -> "PredictRequest":
+    def _one_kind(self) -> PredictRequest:
         if (self.physical is None) == (self.dimensionless is None):
             raise ValueError("give exactly one of 'physical' or 'dimensionless' inputs")
         if self.t is not None:
@@ -561,8 +590,16 @@ def predict(request: PredictRequest | dict, law: FittedLaw | None = None) -> dic
     if request.physical is not None:
         p = request.physical
         dim = units.to_dimensionless(
-            G=p.G, rho_f=p.rho_f, mu=p.mu, D_p=p.D_p, rho_p=p.rho_p, A_H=p.A_H, c=p.c,
-            W=p.W, g=p.g, c_to_phi=request.c_to_phi,
+            G=p.G,
+            rho_f=p.rho_f,
+            mu=p.mu,
+            D_p=p.D_p,
+            rho_p=p.rho_p,
+            A_H=p.A_H,
+            c=p.c,
+            W=p.W,
+            g=p.g,
+            c_to_phi=request.c_to_phi,
         )
         T, D_p, cap = dim["T"], p.D_p, None
         inputs = {k: dim[k] for k in ("St", "Co", "D", "phi", "rho_s", "W")}

@@ -190,8 +190,12 @@ class VerletList:
     def grow(self, need: int) -> None:
         """Enlarge capacity to hold at least need pairs, keeping current pairs."""
         cap = int(need * 1.5) + 16
-        for name, shape in (("nbr", (cap,)), ("shift", (cap, 2)),
-                            ("spring", (cap,)), ("kn", (cap,))):
+        for name, shape in (
+            ("nbr", (cap,)),
+            ("shift", (cap, 2)),
+            ("spring", (cap,)),
+            ("kn", (cap,)),
+        ):
             old = getattr(self, name)
             new = np.zeros(shape, old.dtype)
             new[: self.n_pairs] = old[: self.n_pairs]
@@ -200,8 +204,9 @@ class VerletList:
     def rebuild(self, x: np.ndarray, Lx: float, Ly: float, rc: float) -> None:
         """Wrap x in place and rebuild, growing the arrays as needed."""
         while True:
-            got = rebuild_list(x, Lx, Ly, rc, self.start, self.nbr, self.shift,
-                               self.spring, self.kn, self.n_pairs)
+            got = rebuild_list(
+                x, Lx, Ly, rc, self.start, self.nbr, self.shift, self.spring, self.kn, self.n_pairs
+            )
             if got >= 0:
                 self.n_pairs = got
                 return

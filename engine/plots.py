@@ -10,8 +10,8 @@ stored result without the engine objects.
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -48,13 +48,19 @@ def plot_nf(t, n_f, fit=None, *, title: str = "", path=None) -> bytes:
     if fit is not None:
         n_int, n_min, b = (_get(fit, k) for k in ("n_f_int", "n_f_min", "b"))
         tt = np.linspace(t[0], t[-1], 400)
-        ax.plot(tt, nf_model(tt - t[0], n_int, n_min, b), "C3-",
-                label=f"fit: b = {b:.3g}, $N_{{f,min}}$ = {n_min:.3g}")
+        ax.plot(
+            tt,
+            nf_model(tt - t[0], n_int, n_min, b),
+            "C3-",
+            label=f"fit: b = {b:.3g}, $N_{{f,min}}$ = {n_min:.3g}",
+        )
         w = _get(fit, "window")
         ax.axvspan(w[0], w[1], color="C0", alpha=0.08, label="equilibrium window")
         t_char = _get(fit, "t_char")
         if t_char is not None:
-            ax.axvline(t[0] + t_char, color="C2", ls="--", lw=1, label=f"$t_{{char}}$ = {t_char:.3g}")
+            ax.axvline(
+                t[0] + t_char, color="C2", ls="--", lw=1, label=f"$t_{{char}}$ = {t_char:.3g}"
+            )
     ax.set_xlabel("t (L/U0)")
     ax.set_ylabel("$N_f$")
     ax.set_title(title or "number of flocs")
@@ -75,9 +81,16 @@ def plot_size_distribution(fsd: dict, *, title: str = "", path=None) -> bytes:
     if ln["sigma"] > 0:
         mu, s = ln["mu"], ln["sigma"]
         up = stats.norm.cdf((np.log(sizes + 0.5) - mu) / s)
-        lo = np.where(sizes <= 1, 0.0, stats.norm.cdf((np.log(np.maximum(sizes - 0.5, 1e-12)) - mu) / s))
-        ax.plot(sizes, up - lo, "C3o-", ms=3,
-                label=f"log-normal: $\\mu$={mu:.3g}, $\\sigma$={s:.3g}, KS={ln['ks']:.3g}")
+        lo = np.where(
+            sizes <= 1, 0.0, stats.norm.cdf((np.log(np.maximum(sizes - 0.5, 1e-12)) - mu) / s)
+        )
+        ax.plot(
+            sizes,
+            up - lo,
+            "C3o-",
+            ms=3,
+            label=f"log-normal: $\\mu$={mu:.3g}, $\\sigma$={s:.3g}, KS={ln['ks']:.3g}",
+        )
     ax.set_xlabel("particles per floc $N_{p,local}$")
     ax.set_ylabel("share of flocs")
     ax.set_title(title or "floc size distribution")
@@ -91,10 +104,15 @@ def plot_law_deviation(law: laws.FittedLaw, records: Sequence[dict], *, path=Non
     cols = laws.records_to_columns(records)
     args = [cols[k] for k in ("St", "Co", "D", "phi", "rho_s", "W")]
     sim = {"N_max": cols["N"] / cols["n_f_min"], "b": -cols["b"]}
-    pred = {"N_max": laws.n_max(*args, N=cols["N"], law=law), "b": -laws.b_coefficient(*args, law=law)}
+    pred = {
+        "N_max": laws.n_max(*args, N=cols["N"], law=law),
+        "b": -laws.b_coefficient(*args, law=law),
+    }
     keep_n, keep_b, _ = laws.exclusion_masks(cols)
     fig = Figure(figsize=(10, 4.5))
-    for i, (name, keep, label) in enumerate((("N_max", keep_n, "$N_{max}$"), ("b", keep_b, "$|b|$"))):
+    for i, (name, keep, label) in enumerate(
+        (("N_max", keep_n, "$N_{max}$"), ("b", keep_b, "$|b|$"))
+    ):
         ax = fig.add_subplot(1, 2, i + 1)
         x, y = sim[name][keep], pred[name][keep]
         if x.size:
@@ -123,8 +141,12 @@ def plot_calibration(results: dict | Sequence[dict], *, path=None) -> bytes:
     ax.plot(np.asarray(m["t_s"]) / 60.0, m["D_um"], ".", ms=3, color="0.5", label="measured")
     for i, r in enumerate(results):
         c = ", ".join(f"{k}={v:.3g}" for k, v in r["coefficients"].items())
-        ax.plot(np.asarray(r["fitted"]["t_s"]) / 60.0, r["fitted"]["D_um"], f"C{i}-",
-                label=f"{r['model']} ({c}); rms {r['residual_rms_um']:.2g} um")
+        ax.plot(
+            np.asarray(r["fitted"]["t_s"]) / 60.0,
+            r["fitted"]["D_um"],
+            f"C{i}-",
+            label=f"{r['model']} ({c}); rms {r['residual_rms_um']:.2g} um",
+        )
     ax.set_xscale("log")
     ax.set_xlabel("t (min)")
     ax.set_ylabel("D (um)")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from numba import njit
@@ -41,8 +41,24 @@ CHUNK_PARTICLE_STEPS = 4_000_000
 
 
 @njit(cache=True)
-def force_components(i, x, u, w, uf, start, nbr, shift, spring, kn_pair, prm,
-                     do_contact, do_friction, do_lub, do_coh, out):
+def force_components(
+    i,
+    x,
+    u,
+    w,
+    uf,
+    start,
+    nbr,
+    shift,
+    spring,
+    kn_pair,
+    prm,
+    do_contact,
+    do_friction,
+    do_lub,
+    do_coh,
+    out,
+):
     """Every force on particle i at the current state, by component.
 
     out (6, 2) receives drag, gravity, lubrication (normal by its formula,
@@ -82,9 +98,13 @@ def force_components(i, x, u, w, uf, start, nbr, shift, spring, kn_pair, prm,
                     ft = 0.0
                     if do_friction:
                         # the stored spring, not advanced: a diagnostic only
-                        ft, _ = tangential_spring(spring[k], gt + wt, prm[ig.P_KT],
-                                                  prm[ig.P_DT_DAMP],
-                                                  prm[ig.P_FRICTION] * abs(fnc))
+                        ft, _ = tangential_spring(
+                            spring[k],
+                            gt + wt,
+                            prm[ig.P_KT],
+                            prm[ig.P_DT_DAMP],
+                            prm[ig.P_FRICTION] * abs(fnc),
+                        )
                     out[4, 0] += sign * (-fnc * nx - ft * ny)
                     out[4, 1] += sign * (-fnc * ny + ft * nx)
                 if do_coh:
@@ -109,7 +129,7 @@ def force_components(i, x, u, w, uf, start, nbr, shift, spring, kn_pair, prm,
 class _State:
     """All arrays of a run, owned in one place and passed to the kernel."""
 
-    def __init__(self, scene: Scene, initial: "InitialState | None" = None):
+    def __init__(self, scene: Scene, initial: InitialState | None = None):
         n = scene.n_particles
         self.scene = scene
         if initial is None:
@@ -132,35 +152,77 @@ class _State:
         self.lub_n = np.zeros((cap, 2))
         self.lub_fac = np.zeros(cap)
         self.prm = ig.parameter_array(scene)
-        self.flags = (scene.contact, scene.contact and scene.friction,
-                      scene.lubrication, scene.uses_cohesion)
+        self.flags = (
+            scene.contact,
+            scene.contact and scene.friction,
+            scene.lubrication,
+            scene.uses_cohesion,
+        )
         self.info = np.zeros(ig.N_INFO, np.int64)
         self.info[ig.I_N_PAIRS] = self.nl.n_pairs
         self.stats = np.zeros(1)
         cellular_velocity_field(self.x, self.uf)
-        n_lub = ig.pair_forces(self.x, self.u, self.w, self.F, self.T, *self._lists(),
-                               self.prm, *self.flags, self.info, self.stats)
+        n_lub = ig.pair_forces(
+            self.x,
+            self.u,
+            self.w,
+            self.F,
+            self.T,
+            *self._lists(),
+            self.prm,
+            *self.flags,
+            self.info,
+            self.stats,
+        )
         self.info[ig.I_N_LUB] = max(n_lub, 0)
         if n_lub < 0:
-            raise SimulationError("initial overlap beyond the bound", t=0.0, step=0,
-                                  particles=(self.info[ig.I_P1], self.info[ig.I_P2]))
+            raise SimulationError(
+                "initial overlap beyond the bound",
+                t=0.0,
+                step=0,
+                particles=(self.info[ig.I_P1], self.info[ig.I_P2]),
+            )
 
     def _lists(self):
         nl = self.nl
-        return (nl.start, nl.nbr, nl.shift, nl.spring, nl.kn,
-                self.lub_i, self.lub_j, self.lub_n, self.lub_fac)
+        return (
+            nl.start,
+            nl.nbr,
+            nl.shift,
+            nl.spring,
+            nl.kn,
+            self.lub_i,
+            self.lub_j,
+            self.lub_n,
+            self.lub_fac,
+        )
 
     def advance(self, n_steps: int) -> int:
-        ig.advance(n_steps, self.x, self.u, self.w, self.uf, self.F, self.T, self.x_ref,
-                   self.sin_pi, self.cos_pi, *self._lists(), self.prm, *self.flags,
-                   self.info, self.stats)
+        ig.advance(
+            n_steps,
+            self.x,
+            self.u,
+            self.w,
+            self.uf,
+            self.F,
+            self.T,
+            self.x_ref,
+            self.sin_pi,
+            self.cos_pi,
+            *self._lists(),
+            self.prm,
+            *self.flags,
+            self.info,
+            self.stats,
+        )
         return int(self.info[ig.I_STEPS])
 
     def labels(self) -> tuple[np.ndarray, int]:
         labels = np.empty(len(self.x), np.int64)
         nl = self.nl
-        n_f = label_from_pairs(self.x, nl.start, nl.nbr, nl.shift,
-                               bond_distance(self.scene.D), labels)
+        n_f = label_from_pairs(
+            self.x, nl.start, nl.nbr, nl.shift, bond_distance(self.scene.D), labels
+        )
         return labels, n_f
 
     def wrapped_positions(self) -> np.ndarray:
@@ -170,8 +232,21 @@ class _State:
     def forces_on(self, i: int) -> np.ndarray:
         out = np.zeros((len(FORCE_COMPONENTS), 2))
         nl = self.nl
-        force_components(i, self.x, self.u, self.w, self.uf, nl.start, nl.nbr, nl.shift,
-                         nl.spring, nl.kn, self.prm, *self.flags, out)
+        force_components(
+            i,
+            self.x,
+            self.u,
+            self.w,
+            self.uf,
+            nl.start,
+            nl.nbr,
+            nl.shift,
+            nl.spring,
+            nl.kn,
+            self.prm,
+            *self.flags,
+            out,
+        )
         return out
 
     def gap(self) -> float:
@@ -184,8 +259,12 @@ class _State:
     def check_finite(self, t: float, step: int) -> None:
         bad = ~(np.isfinite(self.x).all(1) & np.isfinite(self.u).all(1) & np.isfinite(self.w))
         if bad.any():
-            raise SimulationError("non-finite position or velocity", t=t, step=step,
-                                  particles=tuple(np.flatnonzero(bad)[:10]))
+            raise SimulationError(
+                "non-finite position or velocity",
+                t=t,
+                step=step,
+                particles=tuple(np.flatnonzero(bad)[:10]),
+            )
 
 
 class InitialState:
@@ -211,9 +290,13 @@ class InitialState:
         return x, u, w
 
 
-def simulate(scene: Scene, *, progress: ProgressFn | None = None,
-             should_stop: StopFn | None = None,
-             initial: InitialState | None = None) -> Result:
+def simulate(
+    scene: Scene,
+    *,
+    progress: ProgressFn | None = None,
+    should_stop: StopFn | None = None,
+    initial: InitialState | None = None,
+) -> Result:
     """Run a scene and return its sampled trajectory.
 
     progress(fraction, t) is called after every chunk; should_stop() is polled
@@ -299,8 +382,9 @@ def simulate(scene: Scene, *, progress: ProgressFn | None = None,
         omega=omg[:frames],
         labels=lab[:frames],
         n_f=n_f[:frames],
-        forces=None if forces is None else
-        {c: forces[:frames, k].copy() for k, c in enumerate(FORCE_COMPONENTS)},
+        forces=None
+        if forces is None
+        else {c: forces[:frames, k].copy() for k, c in enumerate(FORCE_COMPONENTS)},
         gap=None if gap is None else gap[:frames],
         completed=completed,
         stats=stats,
@@ -312,12 +396,18 @@ def _raise_status(st: _State, status: int, t: float, step: int) -> None:
     if status == ig.STATUS_OVERLAP:
         raise SimulationError(
             f"overlap above the bound {st.scene.max_overlap} D (runaway contact; lower "
-            "dt or T_c, or check the parameters)", t=t, step=step, particles=(p1, p2))
+            "dt or T_c, or check the parameters)",
+            t=t,
+            step=step,
+            particles=(p1, p2),
+        )
     if status == ig.STATUS_NOT_FINITE:
-        raise SimulationError("non-finite position or velocity", t=t, step=step,
-                              particles=(p1,))
-    raise SimulationError(f"neighbour list needs {p1} pairs, above the proven bound "
-                          f"{st.nl.nbr.shape[0]}", t=t, step=step)
+        raise SimulationError("non-finite position or velocity", t=t, step=step, particles=(p1,))
+    raise SimulationError(
+        f"neighbour list needs {p1} pairs, above the proven bound {st.nl.nbr.shape[0]}",
+        t=t,
+        step=step,
+    )
 
 
 def warm_up() -> float:

@@ -123,7 +123,7 @@ class Scene(BaseModel):
         return value
 
     @model_validator(mode="after")
-    def _check(self) -> "Scene":
+    def _check(self) -> Scene:
         for side, name in ((self.Lx, "Lx"), (self.Ly, "Ly")):
             periods = side / 2.0
             if abs(periods - round(periods)) > 1e-9 or round(periods) < 1:

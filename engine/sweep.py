@@ -92,14 +92,14 @@ class SweepRequest(BaseModel):
     n_seeds: int | None = Field(None, ge=1, le=1000, description="seeds 0..n_seeds-1")
 
     @model_validator(mode="after")
-    def _check(self) -> "SweepRequest":
+    def _check(self) -> SweepRequest:
         if self.grid is not None and self.lhs is not None:
             raise ValueError("give either grid or lhs, not both")
         if self.seeds is not None and self.n_seeds is not None:
             raise ValueError("give either seeds or n_seeds, not both")
         if self.seeds is not None and (not self.seeds or min(self.seeds) < 0):
             raise ValueError("seeds must be a non-empty list of non-negative integers")
-        varied = list(self.grid or {}) + list((self.lhs.resolved_ranges() if self.lhs else {}))
+        varied = list(self.grid or {}) + list(self.lhs.resolved_ranges() if self.lhs else {})
         for name in varied:
             if name not in NUMERIC_FIELDS:
                 raise ValueError(
@@ -190,4 +190,3 @@ def expand(request: SweepRequest | dict) -> list[Scene]:
                 shown = {k: (round(v, 6) if isinstance(v, float) else v) for k, v in point.items()}
                 raise ValueError(f"sweep point {index} {shown} (seed {seed}): {reasons}") from None
     return scenes
-

@@ -16,8 +16,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI, Request
 
-from . import __version__
-from . import db, problems
+from . import __version__, db, problems
 from .api import jobs, landing, laws, processes
 from .api.body_limit import BodySizeLimit, BodyTooLarge, too_large
 from .auth import guard_writes
@@ -76,13 +75,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(IdempotencyConflict)
     async def _conflict(request: Request, exc: IdempotencyConflict):
-        problem = problems.Problem(409, "Idempotency-Key reused", str(exc), type="/problems/idempotency-conflict")
+        problem = problems.Problem(
+            409, "Idempotency-Key reused", str(exc), type="/problems/idempotency-conflict"
+        )
         return problems.response(problem, request.url.path)
 
     @app.exception_handler(ReservedIdempotencyKey)
     async def _reserved_key(request: Request, exc: ReservedIdempotencyKey):
-        problem = problems.invalid_input([{"loc": ("header", "idempotency-key"), "msg": str(exc),
-                                           "type": "value_error"}])
+        problem = problems.invalid_input(
+            [{"loc": ("header", "idempotency-key"), "msg": str(exc), "type": "value_error"}]
+        )
         return problems.response(problem, request.url.path)
 
     @app.exception_handler(BodyTooLarge)

@@ -18,7 +18,9 @@ from .problems import UNAUTHORIZED, Problem
 
 WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
-_bearer = HTTPBearer(auto_error=False, description="FLOCLAB_API_TOKEN, required for writes when set")
+_bearer = HTTPBearer(
+    auto_error=False, description="FLOCLAB_API_TOKEN, required for writes when set"
+)
 
 
 async def guard_writes(

@@ -33,10 +33,16 @@ PROBE_SCENE = {"kind": "binary", "t_end": 0.05}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--url", default=default_url(), help="service URL (default $FLOCLAB_URL or %(default)s)")
+    parser.add_argument(
+        "--url", default=default_url(), help="service URL (default $FLOCLAB_URL or %(default)s)"
+    )
     parser.add_argument("--concurrency", default="1,10,50", help="comma-separated client counts")
-    parser.add_argument("--requests", type=int, default=400, help="predict requests per concurrency level")
-    parser.add_argument("--probes", type=int, default=5, help="queued jobs timed from submission to start")
+    parser.add_argument(
+        "--requests", type=int, default=400, help="predict requests per concurrency level"
+    )
+    parser.add_argument(
+        "--probes", type=int, default=5, help="queued jobs timed from submission to start"
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -57,7 +63,9 @@ async def _predict_level(url: str, headers: dict, clients: int, total: int) -> d
             start = time.perf_counter()
             response = await http.post("/processes/predict/execution", json=body)
             if response.status_code != 200:
-                raise RuntimeError(f"predict answered {response.status_code}: {response.text[:300]}")
+                raise RuntimeError(
+                    f"predict answered {response.status_code}: {response.text[:300]}"
+                )
             return time.perf_counter() - start
 
         async def client() -> None:
@@ -93,20 +101,28 @@ def _probe(client: Client, timeout: float = 300) -> dict:
         if info["status"] != "accepted":
             break
         if time.monotonic() > deadline:
-            raise TimeoutError(f"job {job['jobID']} not started after {timeout} s (no idle worker?)")
+            raise TimeoutError(
+                f"job {job['jobID']} not started after {timeout} s (no idle worker?)"
+            )
         time.sleep(0.005)
     seen = time.perf_counter() - t0
     client.wait(job["jobID"], timeout=timeout, poll=0.05)
-    return {"server_s": (_stamp(info["started"]) - _stamp(info["created"])).total_seconds(), "client_s": seen}
+    return {
+        "server_s": (_stamp(info["started"]) - _stamp(info["created"])).total_seconds(),
+        "client_s": seen,
+    }
 
 
 def _wait_idle(client: Client, timeout: float = 300) -> None:
     deadline = time.monotonic() + timeout
-    while client.jobs(status="running", limit=1)["numberMatched"] or client.jobs(status="accepted", limit=1)[
-        "numberMatched"
-    ]:
+    while (
+        client.jobs(status="running", limit=1)["numberMatched"]
+        or client.jobs(status="accepted", limit=1)["numberMatched"]
+    ):
         if time.monotonic() > deadline:
-            raise TimeoutError("the service's queue did not drain; the start-time probe needs idle workers")
+            raise TimeoutError(
+                "the service's queue did not drain; the start-time probe needs idle workers"
+            )
         time.sleep(0.2)
 
 
@@ -115,7 +131,9 @@ def run(url: str, levels: list[int], requests: int, probes: int) -> dict:
     headers = {"Authorization": f"Bearer {token}"} if token else {}
     out: dict = {"url": url, "predict": [], "queue_start": None}
     for clients in levels:
-        out["predict"].append(asyncio.run(_predict_level(url, headers, clients, max(requests, clients))))
+        out["predict"].append(
+            asyncio.run(_predict_level(url, headers, clients, max(requests, clients)))
+        )
     with Client(url) as client:
         if client.health()["workers"]["alive"] and probes > 0:
             _wait_idle(client)
@@ -141,12 +159,16 @@ def main(args: argparse.Namespace) -> int:
     print(f"predict (sync, paper law, {args.requests} requests per level)")
     print(f"  {'clients':>7}  {'req/s':>8}  {'p50 ms':>8}  {'p99 ms':>8}")
     for row in figures["predict"]:
-        print(f"  {row['clients']:7d}  {row['requests_per_s']:8.1f}  {row['p50_ms']:8.2f}  {row['p99_ms']:8.2f}")
+        print(
+            f"  {row['clients']:7d}  {row['requests_per_s']:8.1f}  {row['p50_ms']:8.2f}  {row['p99_ms']:8.2f}"
+        )
     start = figures["queue_start"]
     if start is None:
         print("queue start: skipped (no live workers)")
     else:
-        print(f"queue start (submission -> worker start, idle workers, {start['probes']} jobs): "
-              f"median {start['median_ms']:.0f} ms, max {start['max_ms']:.0f} ms "
-              f"(seen by the client after {start['client_median_ms']:.0f} ms)")
+        print(
+            f"queue start (submission -> worker start, idle workers, {start['probes']} jobs): "
+            f"median {start['median_ms']:.0f} ms, max {start['max_ms']:.0f} ms "
+            f"(seen by the client after {start['client_median_ms']:.0f} ms)"
+        )
     return 0

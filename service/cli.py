@@ -23,7 +23,10 @@ REGISTRARS = ("floclab.engine.cli", "floclab.engine.cli_analysis")
 BENCHES = {
     "engine": ("floclab.engine.bench", "engine speed: particle-steps/s, one paper run"),
     "laws": ("floclab.engine.bench_laws", "law evaluation and calibration wall times"),
-    "api": ("floclab.service.bench_api", "predict throughput/latency and queue start time of a running service"),
+    "api": (
+        "floclab.service.bench_api",
+        "predict throughput/latency and queue start time of a running service",
+    ),
 }
 
 
@@ -47,14 +50,22 @@ def _serve(args: argparse.Namespace) -> int:
     overrides = {
         key: value
         for key, value in {
-            "host": args.host, "port": args.port, "workers": args.workers,
-            "data_dir": args.data_dir, "database_url": args.database_url,
+            "host": args.host,
+            "port": args.port,
+            "workers": args.workers,
+            "data_dir": args.data_dir,
+            "database_url": args.database_url,
         }.items()
         if value is not None
     }
     settings = Settings(**overrides)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level,
-                timeout_graceful_shutdown=5)
+    uvicorn.run(
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        log_level=args.log_level,
+        timeout_graceful_shutdown=5,
+    )
     return 0
 
 
@@ -87,9 +98,16 @@ def _follow(client, info: dict, args) -> int:
 
     def show(update: dict) -> None:
         nonlocal last
-        line = f"{update['status']:>10} {update['progress']:3d} %  {update.get('message') or ''}"[:79]
+        line = f"{update['status']:>10} {update['progress']:3d} %  {update.get('message') or ''}"[
+            :79
+        ]
         if line != last:  # on a terminal one line redrawn in place, else one line per change
-            print(f"\r{line:79}" if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
+            print(
+                f"\r{line:79}" if tty else line,
+                end="" if tty else "\n",
+                file=sys.stderr,
+                flush=True,
+            )
             last = line
 
     final = client.wait(info["jobID"], timeout=args.timeout, on_update=show)
@@ -124,14 +142,18 @@ def _status(args: argparse.Namespace) -> int:
         if args.job:
             _print(client.results(args.job) if args.results else client.job(args.job))
             return 0
-        page = client.jobs(status=args.status, process=args.process, limit=args.limit, offset=args.offset)
+        page = client.jobs(
+            status=args.status, process=args.process, limit=args.limit, offset=args.offset
+        )
         if args.json:
             _print(page)
             return 0
         print(f"{'job':36}  {'process':9}  {'status':10}  {'%':>3}  message")
         for job in page["jobs"]:
-            print(f"{job['jobID']:36}  {job['processID']:9}  {job['status']:10}  {job['progress']:3d}  "
-                  f"{job.get('message') or ''}")
+            print(
+                f"{job['jobID']:36}  {job['processID']:9}  {job['status']:10}  {job['progress']:3d}  "
+                f"{job.get('message') or ''}"
+            )
         print(f"({page['numberReturned']} of {page['numberMatched']} jobs)", file=sys.stderr)
         return 0
 
@@ -145,14 +167,20 @@ def _dismiss(args: argparse.Namespace) -> int:
 def _remote(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     from .client import default_url
 
-    parser.add_argument("--url", default=default_url(), help="service URL (default $FLOCLAB_URL or %(default)s)")
+    parser.add_argument(
+        "--url", default=default_url(), help="service URL (default $FLOCLAB_URL or %(default)s)"
+    )
     return parser
 
 
 def _add_wait(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wait", action="store_true", help="follow the job until it ends")
-    parser.add_argument("--timeout", type=float, default=3600, help="give up waiting after this many seconds")
-    parser.add_argument("--idempotency-key", help="resubmitting with the same key returns the same job")
+    parser.add_argument(
+        "--timeout", type=float, default=3600, help="give up waiting after this many seconds"
+    )
+    parser.add_argument(
+        "--idempotency-key", help="resubmitting with the same key returns the same job"
+    )
 
 
 # ------------------------------------------------------------------ bench
@@ -168,7 +196,9 @@ def _add_bench(sub) -> None:
         parser = which.add_parser(name, help=help_text)
         module = _optional_module(module_name)
         if module is None:
-            parser.set_defaults(func=lambda a, m=module_name: sys.exit(f"floclab: {m} is not installed"))
+            parser.set_defaults(
+                func=lambda a, m=module_name: sys.exit(f"floclab: {m} is not installed")
+            )
             continue
         module.add_arguments(parser)
         parser.set_defaults(func=_bench)
@@ -177,7 +207,8 @@ def _add_bench(sub) -> None:
 # ----------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="floclab", description="Cohesive-sediment flocculation: engine, analysis and job service."
+        prog="floclab",
+        description="Cohesive-sediment flocculation: engine, analysis and job service.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in REGISTRARS:
@@ -188,15 +219,25 @@ def build_parser() -> argparse.ArgumentParser:
     serve = sub.add_parser("serve", help="start the service (API and local workers)")
     serve.add_argument("--host", help="bind address (default 127.0.0.1, $FLOCLAB_HOST)")
     serve.add_argument("--port", type=int, help="port (default 8000, $FLOCLAB_PORT)")
-    serve.add_argument("--workers", type=int, help="local worker processes (default: cores, $FLOCLAB_WORKERS)")
-    serve.add_argument("--data-dir", type=Path, help="data folder (default ./floclab-data, $FLOCLAB_DATA_DIR)")
+    serve.add_argument(
+        "--workers", type=int, help="local worker processes (default: cores, $FLOCLAB_WORKERS)"
+    )
+    serve.add_argument(
+        "--data-dir", type=Path, help="data folder (default ./floclab-data, $FLOCLAB_DATA_DIR)"
+    )
     serve.add_argument("--database-url", help="SQLAlchemy URL (default SQLite in the data folder)")
-    serve.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    serve.add_argument(
+        "--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"]
+    )
     serve.set_defaults(func=_serve)
 
     submit = _remote(sub.add_parser("submit", help="queue a job on a running service"))
-    submit.add_argument("file", metavar="SCENE.json", help="a scene (or the process inputs); - for stdin")
-    submit.add_argument("--process", default="simulate", help="process to run (default %(default)s)")
+    submit.add_argument(
+        "file", metavar="SCENE.json", help="a scene (or the process inputs); - for stdin"
+    )
+    submit.add_argument(
+        "--process", default="simulate", help="process to run (default %(default)s)"
+    )
     _add_wait(submit)
     submit.set_defaults(func=_submit)
 
@@ -205,7 +246,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_wait(sweep)
     sweep.set_defaults(func=_sweep)
 
-    status = _remote(sub.add_parser("status", help="a job's status (or the job list) on a running service"))
+    status = _remote(
+        sub.add_parser("status", help="a job's status (or the job list) on a running service")
+    )
     status.add_argument("job", nargs="?", help="job id (omit for the list)")
     status.add_argument("--results", action="store_true", help="print the job's results instead")
     status.add_argument("--status", help="list only jobs in this state")

@@ -15,8 +15,9 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import httpx
 
@@ -47,19 +48,26 @@ def default_token() -> str | None:
 class Client:
     """Talks to one service. ``token``: the bearer token for writes (FLOCLAB_API_TOKEN)."""
 
-    def __init__(self, url: str | None = None, *, token: str | None = None, timeout: float = 30.0,
-                 transport: httpx.BaseTransport | None = None):
+    def __init__(
+        self,
+        url: str | None = None,
+        *,
+        token: str | None = None,
+        timeout: float = 30.0,
+        transport: httpx.BaseTransport | None = None,
+    ):
         headers = {"Accept": "application/json"}
         token = token if token is not None else default_token()
         if token:
             headers["Authorization"] = f"Bearer {token}"
-        self.http = httpx.Client(base_url=url or default_url(), headers=headers, timeout=timeout,
-                                 transport=transport)
+        self.http = httpx.Client(
+            base_url=url or default_url(), headers=headers, timeout=timeout, transport=transport
+        )
 
     def close(self) -> None:
         self.http.close()
 
-    def __enter__(self) -> "Client":
+    def __enter__(self) -> Client:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -76,7 +84,9 @@ class Client:
         raise ApiError(response.status_code, problem)
 
     def get(self, path: str, **params) -> Any:
-        return self._check(self.http.get(path, params={k: v for k, v in params.items() if v is not None})).json()
+        return self._check(
+            self.http.get(path, params={k: v for k, v in params.items() if v is not None})
+        ).json()
 
     # --------------------------------------------------------------- reads
     def health(self) -> dict:
@@ -91,9 +101,18 @@ class Client:
     def job(self, job_id: str) -> dict:
         return self.get(f"/jobs/{job_id}")
 
-    def jobs(self, *, status: str | None = None, process: str | None = None, parent: str | None = None,
-             limit: int = 50, offset: int = 0) -> dict:
-        return self.get("/jobs", status=status, processID=process, parent=parent, limit=limit, offset=offset)
+    def jobs(
+        self,
+        *,
+        status: str | None = None,
+        process: str | None = None,
+        parent: str | None = None,
+        limit: int = 50,
+        offset: int = 0,
+    ) -> dict:
+        return self.get(
+            "/jobs", status=status, processID=process, parent=parent, limit=limit, offset=offset
+        )
 
     def results(self, job_id: str) -> dict:
         return self.get(f"/jobs/{job_id}/results")
@@ -117,8 +136,12 @@ class Client:
 
     def events(self, job_id: str, *, timeout: float = 600) -> Iterator[tuple[str, dict]]:
         """The job's Server-Sent Events as (event, data) pairs, until the stream ends."""
-        with self.http.stream("GET", f"/jobs/{job_id}/events", params={"timeout": timeout},
-                              timeout=httpx.Timeout(self.http.timeout.connect, read=timeout + 30)) as response:
+        with self.http.stream(
+            "GET",
+            f"/jobs/{job_id}/events",
+            params={"timeout": timeout},
+            timeout=httpx.Timeout(self.http.timeout.connect, read=timeout + 30),
+        ) as response:
             if not response.is_success:
                 response.read()
                 self._check(response)
@@ -134,8 +157,14 @@ class Client:
                     data.append(line[5:].strip())
 
     # -------------------------------------------------------------- writes
-    def execute(self, process_id: str, inputs: dict, *, respond_async: bool = True,
-                idempotency_key: str | None = None) -> httpx.Response:
+    def execute(
+        self,
+        process_id: str,
+        inputs: dict,
+        *,
+        respond_async: bool = True,
+        idempotency_key: str | None = None,
+    ) -> httpx.Response:
         """POST an execute request; the raw response (201 statusInfo or 200 results)."""
         headers = {}
         if respond_async:
@@ -143,7 +172,9 @@ class Client:
         if idempotency_key:
             headers["Idempotency-Key"] = idempotency_key
         return self._check(
-            self.http.post(f"/processes/{process_id}/execution", json={"inputs": inputs}, headers=headers)
+            self.http.post(
+                f"/processes/{process_id}/execution", json={"inputs": inputs}, headers=headers
+            )
         )
 
     def submit(self, process_id: str, inputs: dict, *, idempotency_key: str | None = None) -> dict:
@@ -158,8 +189,15 @@ class Client:
         return self._check(self.http.delete(f"/jobs/{job_id}")).json()
 
     # ------------------------------------------------------------- polling
-    def wait(self, job_id: str, *, timeout: float = 600, poll: float = 0.5,
-             until: tuple[str, ...] = TERMINAL, on_update=None) -> dict:
+    def wait(
+        self,
+        job_id: str,
+        *,
+        timeout: float = 600,
+        poll: float = 0.5,
+        until: tuple[str, ...] = TERMINAL,
+        on_update=None,
+    ) -> dict:
         """Poll until the job is in one of ``until`` (default: a final state).
 
         Raises TimeoutError (with the last status) after ``timeout`` seconds.
@@ -172,5 +210,7 @@ class Client:
             if info["status"] in until:
                 return info
             if time.monotonic() > deadline:
-                raise TimeoutError(f"job {job_id} still {info['status']} after {timeout:.0f} s: {info.get('message')}")
+                raise TimeoutError(
+                    f"job {job_id} still {info['status']} after {timeout:.0f} s: {info.get('message')}"
+                )
             time.sleep(poll)

@@ -49,7 +49,7 @@ class Executor(ABC):
         load_plugins(settings.plugins)
 
     @abstractmethod
-    def start(self) -> "Executor":
+    def start(self) -> Executor:
         """Begin taking jobs from the store."""
 
     @abstractmethod
@@ -57,7 +57,11 @@ class Executor(ABC):
         """Stop taking jobs; running jobs go back to the queue."""
 
     def notify(self) -> None:
-        """A job was queued: look for work now rather than at the next poll."""
+        """A job was queued: look for work now rather than at the next poll.
+
+        Optional: an executor that polls anyway may ignore the hint.
+        """
+        return None
 
     def info(self) -> dict:
         """State of the executor for /health."""
@@ -74,7 +78,7 @@ class Executor(ABC):
         """Dismiss a job; a running one stops at its next heartbeat."""
         return self.store.dismiss(job_id)
 
-    def __enter__(self) -> "Executor":
+    def __enter__(self) -> Executor:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -90,7 +94,7 @@ class LocalExecutor(Executor):
         super().__init__(settings, store)
         self.pool = WorkerPool(settings, store)
 
-    def start(self) -> "LocalExecutor":
+    def start(self) -> LocalExecutor:
         self.pool.start()
         return self
 
@@ -143,7 +147,7 @@ class DaskExecutor(Executor):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-    def start(self) -> "DaskExecutor":
+    def start(self) -> DaskExecutor:
         if self.client is None:
             from distributed import Client, LocalCluster
 
@@ -151,8 +155,10 @@ class DaskExecutor(Executor):
                 self.client = Client(self.settings.dask_scheduler)
             else:
                 self._cluster = LocalCluster(
-                    n_workers=max(1, self.settings.workers), threads_per_worker=1,
-                    processes=True, dashboard_address=None,
+                    n_workers=max(1, self.settings.workers),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
                 )
                 self.client = Client(self._cluster)
         self._stop.clear()
@@ -181,8 +187,12 @@ class DaskExecutor(Executor):
                     if job is None:
                         break
                     future = self.client.submit(
-                        _dask_task, settings_dict, job, worker_id,
-                        key=f"floclab-{job.id}-{job.attempts}", pure=False,
+                        _dask_task,
+                        settings_dict,
+                        job,
+                        worker_id,
+                        key=f"floclab-{job.id}-{job.attempts}",
+                        pure=False,
                     )
                     with self._lock:
                         self._running[job.id] = (worker_id, future)
@@ -253,7 +263,7 @@ class InlineExecutor(Executor):
     Useful for an API-only instance and for tests of the HTTP layer.
     """
 
-    def start(self) -> "InlineExecutor":
+    def start(self) -> InlineExecutor:
         return self
 
     def shutdown(self, timeout: float = 10.0) -> None:

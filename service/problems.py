@@ -122,7 +122,9 @@ def field_errors(errors: list[dict], *, skip: tuple[str, ...] = ("body",)) -> li
         loc = [str(part) for part in err.get("loc", ()) if str(part) not in skip]
         message = str(err.get("msg", "invalid"))
         message = message.removeprefix("Value error, ").removeprefix("Assertion failed, ")
-        out.append(FieldError(field=".".join(loc) or "(body)", message=message, type=err.get("type", "")))
+        out.append(
+            FieldError(field=".".join(loc) or "(body)", message=message, type=err.get("type", ""))
+        )
     return out
 
 
@@ -144,7 +146,10 @@ def limit_exceeded(status: int, detail: str, limit: dict[str, Any]) -> Problem:
 
 def response(problem: Problem, instance: str | None = None) -> JSONResponse:
     return JSONResponse(
-        problem.body(instance), status_code=problem.status, media_type=MEDIA_TYPE, headers=problem.headers
+        problem.body(instance),
+        status_code=problem.status,
+        media_type=MEDIA_TYPE,
+        headers=problem.headers,
     )
 
 
@@ -152,7 +157,9 @@ def _limit_problem(exc) -> Problem:
     """A LimitError (a job larger than the configured limits) as a 413 naming the
     limit, the value asked and the maximum, like an oversized body."""
     limit = {"name": exc.limit, "value": exc.value, "maximum": exc.maximum}
-    return limit_exceeded(413, f"{exc}; ask the operator to raise FLOCLAB_{exc.limit.upper()}", limit)
+    return limit_exceeded(
+        413, f"{exc}; ask the operator to raise FLOCLAB_{exc.limit.upper()}", limit
+    )
 
 
 def install(app: FastAPI) -> None:

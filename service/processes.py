@@ -22,8 +22,9 @@ import dataclasses
 import importlib
 import math
 import uuid
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -133,7 +134,7 @@ class Process:
     def available(self) -> bool:
         """False when the module that defines the inputs cannot be imported."""
         try:
-            self.inputs_model
+            _ = self.inputs_model
         except (ImportError, AttributeError):
             return False
         return True
@@ -201,8 +202,9 @@ def check_limits(process_id: str, inputs: BaseModel, settings) -> None:
             _check_scene(scene, settings)
     elif process_id == "fit-law":
         if len(inputs.job_ids) > settings.max_sweep_runs:
-            raise LimitError("max_sweep_runs", len(inputs.job_ids), settings.max_sweep_runs,
-                             "jobs to fit")
+            raise LimitError(
+                "max_sweep_runs", len(inputs.job_ids), settings.max_sweep_runs, "jobs to fit"
+            )
 
 
 #: Bytes one particle takes in one output frame of engine.runner's arrays:
@@ -220,14 +222,22 @@ def _check_scene(scene, settings) -> None:
     if scene.n_particles > settings.max_particles:
         raise LimitError("max_particles", scene.n_particles, settings.max_particles)
     if scene.n_steps > settings.max_steps:
-        raise LimitError("max_steps", scene.n_steps, settings.max_steps,
-                         f"t_end={scene.t_end} at dt={scene.time_step:.3g}")
+        raise LimitError(
+            "max_steps",
+            scene.n_steps,
+            settings.max_steps,
+            f"t_end={scene.t_end} at dt={scene.time_step:.3g}",
+        )
     size = trajectory_bytes(scene)
     if size > settings.max_trajectory_bytes:
-        raise LimitError("max_trajectory_bytes", size, settings.max_trajectory_bytes,
-                         f"{scene.n_samples + 1} frames of {scene.n_particles} particles at "
-                         f"{TRAJECTORY_BYTES_PER_PARTICLE_FRAME} B; raise output_interval "
-                         f"(now {scene.sample_interval:g})")
+        raise LimitError(
+            "max_trajectory_bytes",
+            size,
+            settings.max_trajectory_bytes,
+            f"{scene.n_samples + 1} frames of {scene.n_particles} particles at "
+            f"{TRAJECTORY_BYTES_PER_PARTICLE_FRAME} B; raise output_interval "
+            f"(now {scene.sample_interval:g})",
+        )
 
 
 # ----------------------------------------------------------------- simulate
@@ -349,11 +359,13 @@ def gather_runs(store, job_ids: list[str]) -> list[dict]:
             problems.append(f"{job_id}: a {job.process} job has no runs")
             continue
         for member in members:
-            runs.append({
-                "job_id": member.id,
-                "scene": member.inputs,
-                "summary": (member.outputs or {}).get("summary", {}),
-            })
+            runs.append(
+                {
+                    "job_id": member.id,
+                    "scene": member.inputs,
+                    "summary": (member.outputs or {}).get("summary", {}),
+                }
+            )
     if problems:
         raise ValueError("cannot fit the law: " + "; ".join(problems))
     return runs
@@ -373,14 +385,22 @@ def _fit_law(inputs: dict, ctx: JobContext) -> dict:
     ctx.progress(0.1, f"fitting {len(records)} runs")
     name = request.name or f"refit of {len(records)} runs"
     law_id = fit_law_id(ctx.job_id) if ctx.job_id is not None else str(uuid.uuid4())
-    options = {"description": name, **request.options.model_dump(exclude_unset=True),
-               "law_id": law_id}
+    options = {
+        "description": name,
+        **request.options.model_dump(exclude_unset=True),
+        "law_id": law_id,
+    }
     body = _dump(laws.refit_law(records, **options))
     if ctx.cancelled():  # dismissed or lost during the fit: store nothing
         raise JobStopped("the fit finished but the job is no longer this worker's")
     ctx.store_law(law_id, name, body)  # stored when (and only if) the job completes
-    return {"law_id": law_id, "name": name, "n_runs": len(records),
-            "skipped_runs": skipped, "law": body}
+    return {
+        "law_id": law_id,
+        "name": name,
+        "n_runs": len(records),
+        "skipped_runs": skipped,
+        "law": body,
+    }
 
 
 # ---------------------------------------------------------------- calibrate
@@ -412,49 +432,59 @@ def execute_inline(process_id: str, inputs: dict, *, data_dir: Path, store=None)
     return get_process(process_id).execute(inputs, ctx)
 
 
-register(Process(
-    id="simulate",
-    title="Simulate one scene",
-    description="Run the cellular-flow DEM for one scene; outputs N_f(t), its fits "
-                "and an H5MD trajectory.",
-    version="1.0.0",
-    inputs_ref="floclab.engine.scene:Scene",
-    execute=_simulate,
-))
-register(Process(
-    id="sweep",
-    title="Parameter sweep",
-    description="A grid or Latin hypercube over scene parameters times seeds; one child "
-                "simulate job per run; progress and status aggregate the children.",
-    version="1.0.0",
-    inputs_ref="floclab.engine.sweep:SweepRequest",
-    execute=_sweep,
-))
-register(Process(
-    id="fit-law",
-    title="Refit the flocculation law",
-    description="Fit the paper's law (N_max and b power laws) to finished sweeps or runs "
-                "and store it as a law.",
-    version="1.0.0",
-    inputs_ref="floclab.service.processes:FitLawRequest",
-    execute=_fit_law,
-))
-register(Process(
-    id="calibrate",
-    title="Calibrate a model on a measured series",
-    description="Fit the free coefficients of Winterwerp, Kuprenas or the paper's law "
-                "to a measured floc-size series.",
-    version="1.0.0",
-    inputs_ref="floclab.engine.calibrate:CalibrationRequest",
-    execute=_calibrate,
-))
-register(Process(
-    id="predict",
-    title="Predict floc size",
-    description="Evaluate a flocculation law for given conditions (physical or "
-                "dimensionless); fast, may run synchronously.",
-    version="1.0.0",
-    inputs_ref="floclab.engine.laws:PredictRequest",
-    execute=_predict,
-    sync=True,
-))
+register(
+    Process(
+        id="simulate",
+        title="Simulate one scene",
+        description="Run the cellular-flow DEM for one scene; outputs N_f(t), its fits "
+        "and an H5MD trajectory.",
+        version="1.0.0",
+        inputs_ref="floclab.engine.scene:Scene",
+        execute=_simulate,
+    )
+)
+register(
+    Process(
+        id="sweep",
+        title="Parameter sweep",
+        description="A grid or Latin hypercube over scene parameters times seeds; one child "
+        "simulate job per run; progress and status aggregate the children.",
+        version="1.0.0",
+        inputs_ref="floclab.engine.sweep:SweepRequest",
+        execute=_sweep,
+    )
+)
+register(
+    Process(
+        id="fit-law",
+        title="Refit the flocculation law",
+        description="Fit the paper's law (N_max and b power laws) to finished sweeps or runs "
+        "and store it as a law.",
+        version="1.0.0",
+        inputs_ref="floclab.service.processes:FitLawRequest",
+        execute=_fit_law,
+    )
+)
+register(
+    Process(
+        id="calibrate",
+        title="Calibrate a model on a measured series",
+        description="Fit the free coefficients of Winterwerp, Kuprenas or the paper's law "
+        "to a measured floc-size series.",
+        version="1.0.0",
+        inputs_ref="floclab.engine.calibrate:CalibrationRequest",
+        execute=_calibrate,
+    )
+)
+register(
+    Process(
+        id="predict",
+        title="Predict floc size",
+        description="Evaluate a flocculation law for given conditions (physical or "
+        "dimensionless); fast, may run synchronously.",
+        version="1.0.0",
+        inputs_ref="floclab.engine.laws:PredictRequest",
+        execute=_predict,
+        sync=True,
+    )
+)

@@ -33,8 +33,9 @@ import datetime as dt
 import hashlib
 import json
 import uuid
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from typing import Any, Iterable, Iterator
+from typing import Any
 
 from sqlalchemy import Engine, func, select, update
 from sqlalchemy.orm import Session
@@ -186,7 +187,7 @@ class JobStore:
         self.max_attempts = int(max_attempts)
 
     @classmethod
-    def from_settings(cls, settings, *, migrate: bool = False) -> "JobStore":
+    def from_settings(cls, settings, *, migrate: bool = False) -> JobStore:
         if migrate:
             db.migrate(settings.database_url)
         return cls(
@@ -410,8 +411,9 @@ class JobStore:
                     self._refresh_parent(s, parent_id)
             return owned
 
-    def complete(self, job_id: str, worker_id: str, outputs: dict, *,
-                 laws: Iterable[dict] = ()) -> bool:
+    def complete(
+        self, job_id: str, worker_id: str, outputs: dict, *, laws: Iterable[dict] = ()
+    ) -> bool:
         """Mark the job successful with its outputs; False if no longer owned.
 
         ``laws`` ({id, name, body, source_job_id}) are stored in the same
@@ -556,7 +558,9 @@ class JobStore:
                 )
                 if job is None:
                     digest = request_hash(process, inputs, parent_id)
-                    job = self._new_job(process, inputs, digest, key, parent_id, parent.max_attempts)
+                    job = self._new_job(
+                        process, inputs, digest, key, parent_id, parent.max_attempts
+                    )
                     s.add(job)
                 records.append(job)
             parent.worker_id = None
@@ -594,13 +598,12 @@ class JobStore:
             by_status[kid.status] += 1
         done = sum(by_status[st] for st in TERMINAL)
         parent.progress = (
-            100.0 if n == 0
+            100.0
+            if n == 0
             else sum(100.0 if k.status in TERMINAL else (k.progress or 0.0) for k in kids) / n
         )
         outputs = dict(parent.outputs or {})
-        outputs["runs"] = [
-            {"job_id": k.id, "status": k.status, "message": k.message} for k in kids
-        ]
+        outputs["runs"] = [{"job_id": k.id, "status": k.status, "message": k.message} for k in kids]
         outputs["counts"] = {st: by_status[st] for st in db.STATUSES}
         parent.outputs = outputs
         parent.updated = now
@@ -638,8 +641,9 @@ class JobStore:
             s.flush()
             return _law_dict(law)
 
-    def ensure_law(self, law_id: str, name: str, body: dict, *,
-                   source_job_id: str | None = None) -> dict[str, Any]:
+    def ensure_law(
+        self, law_id: str, name: str, body: dict, *, source_job_id: str | None = None
+    ) -> dict[str, Any]:
         """Insert the law with this id unless it exists (e.g. the paper's law at start)."""
         with self._write() as s:
             return _law_dict(self._ensure_law(s, law_id, name, body, source_job_id))
@@ -648,8 +652,9 @@ class JobStore:
     def _ensure_law(s: Session, law_id, name, body, source_job_id=None) -> Law:
         law = s.get(Law, law_id)
         if law is None:
-            law = Law(id=law_id, name=name, created=utcnow(), body=body,
-                      source_job_id=source_job_id)
+            law = Law(
+                id=law_id, name=name, created=utcnow(), body=body, source_job_id=source_job_id
+            )
             s.add(law)
             s.flush()
         return law

@@ -38,8 +38,12 @@ class Settings(BaseSettings):
     dask_scheduler: str | None = Field(
         None, description="Dask scheduler address (executor=dask); none: a LocalCluster"
     )
-    workers: int = Field(default_factory=_default_workers, ge=0, description="local worker processes")
-    lease_seconds: float = Field(30.0, gt=0, description="a claim is lost unless renewed this often")
+    workers: int = Field(
+        default_factory=_default_workers, ge=0, description="local worker processes"
+    )
+    lease_seconds: float = Field(
+        30.0, gt=0, description="a claim is lost unless renewed this often"
+    )
     heartbeat_seconds: float = Field(2.0, gt=0, description="lease renewal and progress interval")
     max_attempts: int = Field(3, ge=1, description="runs of a job before it is failed")
     dismiss_grace_seconds: float = Field(
@@ -54,7 +58,8 @@ class Settings(BaseSettings):
     max_sweep_runs: int = Field(1000, ge=1)
     max_upload_bytes: int = Field(10_000_000, ge=1)
     max_trajectory_bytes: int = Field(
-        2_000_000_000, ge=1,
+        2_000_000_000,
+        ge=1,
         description="output frames a run may hold in memory: (n_samples + 1) * N * 48 bytes",
     )
 
@@ -66,7 +71,7 @@ class Settings(BaseSettings):
     api_token: str | None = Field(None, description="bearer token guarding writes; None = open")
 
     @model_validator(mode="after")
-    def _defaults(self) -> "Settings":
+    def _defaults(self) -> Settings:
         if self.database_url is None:
             self.database_url = f"sqlite:///{Path(self.data_dir).resolve() / 'floclab.sqlite'}"
         return self

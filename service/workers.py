@@ -94,7 +94,9 @@ class _Heartbeat(threading.Thread):
                 return
 
 
-def run_one(store, job, worker_id: str, settings: Settings, shutdown: threading.Event | None = None) -> str:
+def run_one(
+    store, job, worker_id: str, settings: Settings, shutdown: threading.Event | None = None
+) -> str:
     """Run one claimed job to its end; returns what happened (for logs and tests).
 
     'successful', 'failed', 'detached' (a sweep parent handed to its
@@ -195,8 +197,11 @@ def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -
 
     settings = Settings(**settings_dict)
     load_plugins(settings.plugins)
-    store = JobStore(settings.database_url, lease_seconds=settings.lease_seconds,
-                     max_attempts=settings.max_attempts)
+    store = JobStore(
+        settings.database_url,
+        lease_seconds=settings.lease_seconds,
+        max_attempts=settings.max_attempts,
+    )
 
     class _Either:  # stop when the pool or a SIGTERM says so
         def is_set(self) -> bool:
@@ -286,7 +291,7 @@ class WorkerPool:
         self.pool_id = uuid.uuid4().hex[:8]
 
     # ------------------------------------------------------------ lifecycle
-    def start(self) -> "WorkerPool":
+    def start(self) -> WorkerPool:
         """Spawn the workers and the supervisor thread; returns self."""
         os.makedirs(self.settings.data_dir, exist_ok=True)
         self._stopping.clear()
@@ -294,8 +299,9 @@ class WorkerPool:
         with self._lock:
             for slot in self._slots:
                 self._spawn(slot)
-        self._supervisor = threading.Thread(target=self._supervise, name="floclab-supervisor",
-                                            daemon=True)
+        self._supervisor = threading.Thread(
+            target=self._supervise, name="floclab-supervisor", daemon=True
+        )
         self._supervisor.start()
         return self
 
@@ -306,8 +312,13 @@ class WorkerPool:
         slot.started = time.monotonic()
         slot.process = self._ctx.Process(
             target=_worker_main,
-            args=(self.settings.model_dump(mode="json"), slot.worker_id, slot.current,
-                  self._wake, self._shutdown),
+            args=(
+                self.settings.model_dump(mode="json"),
+                slot.worker_id,
+                slot.current,
+                self._wake,
+                self._shutdown,
+            ),
             name=f"floclab-worker-{slot.index}",
             daemon=True,
         )
@@ -337,7 +348,7 @@ class WorkerPool:
                 if job_id:  # give its job back at once instead of waiting for the lease
                     self.store.release(job_id, slot.worker_id, "the service stopped")
 
-    def __enter__(self) -> "WorkerPool":
+    def __enter__(self) -> WorkerPool:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -405,8 +416,13 @@ class WorkerPool:
         proc = slot.process
         if slot.restart_at == 0.0:
             job_id = _read(slot.current)
-            log.warning("worker %s (pid %s) died with exit code %s%s", slot.worker_id, proc.pid,
-                        proc.exitcode, f" running job {job_id}" if job_id else " while idle")
+            log.warning(
+                "worker %s (pid %s) died with exit code %s%s",
+                slot.worker_id,
+                proc.pid,
+                proc.exitcode,
+                f" running job {job_id}" if job_id else " while idle",
+            )
             proc.join(timeout=1)
             if job_id:  # no need to wait for its lease to run out
                 self.store.expire_lease(job_id, slot.worker_id)
@@ -437,9 +453,14 @@ class WorkerPool:
             slot.unowned_since = now
             return
         if now - slot.unowned_since >= self.settings.dismiss_grace_seconds:
-            log.warning("worker %s still runs job %s (%s) after %.1f s; SIGKILL pid %s",
-                        slot.worker_id, job_id, job.status if job else "deleted",
-                        now - slot.unowned_since, slot.process.pid)
+            log.warning(
+                "worker %s still runs job %s (%s) after %.1f s; SIGKILL pid %s",
+                slot.worker_id,
+                job_id,
+                job.status if job else "deleted",
+                now - slot.unowned_since,
+                slot.process.pid,
+            )
             os.kill(slot.process.pid, signal.SIGKILL)
             slot.process.join(timeout=5)
             slot.restarts += 1

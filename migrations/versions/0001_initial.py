@@ -7,7 +7,6 @@ Create Date: 2026-12-12
 
 import sqlalchemy as sa
 from alembic import op
-
 from floclab.service.db import UTCDateTime
 
 revision = "0001"

@@ -37,14 +37,20 @@ ExecutorDep = Annotated[Executor, Depends(get_executor)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
 
 
-async def get_process(process_id: Annotated[str, Path(description="process identifier")]) -> Process:
+async def get_process(
+    process_id: Annotated[str, Path(description="process identifier")],
+) -> Process:
     process = PROCESSES.get(process_id)
     if process is None or not process.available:
-        raise problems.no_such_process(process_id, sorted(p.id for p in PROCESSES.values() if p.available))
+        raise problems.no_such_process(
+            process_id, sorted(p.id for p in PROCESSES.values() if p.available)
+        )
     return process
 
 
-def get_job(job_id: Annotated[str, Path(description="job identifier")], store: StoreDep) -> JobRecord:
+def get_job(
+    job_id: Annotated[str, Path(description="job identifier")], store: StoreDep
+) -> JobRecord:
     record = store.get(job_id)
     if record is None:
         raise problems.no_such_job(job_id)

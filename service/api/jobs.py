@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 import time
-from pathlib import Path
 from enum import Enum
+from pathlib import Path
 from typing import Annotated, Any
 
 import anyio
@@ -24,7 +24,9 @@ from .models import JSON, JobList, JobStatus, Link, StatusInfo
 router = APIRouter(tags=["jobs"])
 
 PlotName = Enum("PlotName", {name: name for name in plots.PLOTS}, type=str)
-NOT_FOUND = {404: {"model": problems.ProblemDocument, "description": "no such job, or not available yet"}}
+NOT_FOUND = {
+    404: {"model": problems.ProblemDocument, "description": "no such job, or not available yet"}
+}
 #: the largest job-list offset (the database takes 64-bit integers; more jobs are not expected)
 MAX_OFFSET = 1_000_000_000
 #: an events stream without news sends a comment this often (keeps proxies from closing it)
@@ -57,8 +59,12 @@ def _relative(request: Request, offset: int) -> str:
 def list_jobs(
     request: Request,
     store: StoreDep,
-    status: Annotated[list[JobStatus] | None, Query(description="only jobs in these states")] = None,
-    processID: Annotated[list[str] | None, Query(description="only jobs of these processes")] = None,
+    status: Annotated[
+        list[JobStatus] | None, Query(description="only jobs in these states")
+    ] = None,
+    processID: Annotated[
+        list[str] | None, Query(description="only jobs of these processes")
+    ] = None,
     process: Annotated[list[str] | None, Query(description="synonym of processID")] = None,
     parent: Annotated[str | None, Query(description="only the runs of this sweep")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
@@ -73,17 +79,26 @@ def list_jobs(
     if offset > 0:
         links.append(Link(href=_relative(request, max(0, offset - limit)), rel="prev", type=JSON))
     return JobList(
-        jobs=[status_info(r) for r in records], links=links, numberMatched=total, numberReturned=len(records)
+        jobs=[status_info(r) for r in records],
+        links=links,
+        numberMatched=total,
+        numberReturned=len(records),
     )
 
 
-@router.get("/jobs/{job_id}", response_model=StatusInfo, summary="Status of a job", responses=NOT_FOUND)
+@router.get(
+    "/jobs/{job_id}", response_model=StatusInfo, summary="Status of a job", responses=NOT_FOUND
+)
 def get_status(job: JobDep) -> StatusInfo:
     return status_info(job)
 
 
-@router.delete("/jobs/{job_id}", response_model=StatusInfo, responses=NOT_FOUND,
-               summary="Dismiss a job (a running job is stopped and its worker freed)")
+@router.delete(
+    "/jobs/{job_id}",
+    response_model=StatusInfo,
+    responses=NOT_FOUND,
+    summary="Dismiss a job (a running job is stopped and its worker freed)",
+)
 def dismiss(job: JobDep, executor: ExecutorDep) -> StatusInfo:
     return status_info(executor.cancel(job.id))
 
@@ -93,18 +108,36 @@ def require_successful(job: JobRecord) -> None:
     if job.status == "successful":
         return
     if job.status == "failed":
-        raise problems.Problem(409, "Job failed", f"job {job.id} failed: {job.message}; it has no results",
-                               type=problems.JOB_FAILED)
+        raise problems.Problem(
+            409,
+            "Job failed",
+            f"job {job.id} failed: {job.message}; it has no results",
+            type=problems.JOB_FAILED,
+        )
     if job.status == "dismissed":
-        raise problems.Problem(410, "Job dismissed", f"job {job.id} was dismissed; it has no results",
-                               type=problems.JOB_DISMISSED)
-    raise problems.Problem(404, "Results not ready", f"job {job.id} is {job.status} ({job.progress:.0f} %)",
-                           type=problems.RESULT_NOT_READY)
+        raise problems.Problem(
+            410,
+            "Job dismissed",
+            f"job {job.id} was dismissed; it has no results",
+            type=problems.JOB_DISMISSED,
+        )
+    raise problems.Problem(
+        404,
+        "Results not ready",
+        f"job {job.id} is {job.status} ({job.progress:.0f} %)",
+        type=problems.RESULT_NOT_READY,
+    )
 
 
-@router.get("/jobs/{job_id}/results", summary="Results of a successful job",
-            responses={**NOT_FOUND, 409: {"model": problems.ProblemDocument, "description": "the job failed"},
-                       410: {"model": problems.ProblemDocument, "description": "the job was dismissed"}})
+@router.get(
+    "/jobs/{job_id}/results",
+    summary="Results of a successful job",
+    responses={
+        **NOT_FOUND,
+        409: {"model": problems.ProblemDocument, "description": "the job failed"},
+        410: {"model": problems.ProblemDocument, "description": "the job was dismissed"},
+    },
+)
 def results(job: JobDep) -> dict[str, Any]:
     require_successful(job)
     return job.outputs or {}
@@ -113,7 +146,9 @@ def results(job: JobDep) -> dict[str, Any]:
 def _trajectory(job: JobRecord, settings: Settings) -> Path:
     """The trajectory file of a successful simulate job, or a 404/409/410 problem."""
     if job.process not in TRAJECTORY_PROCESSES:
-        raise problems.not_found(f"job {job.id} is a {job.process} job; only simulate jobs have a trajectory")
+        raise problems.not_found(
+            f"job {job.id} is a {job.process} job; only simulate jobs have a trajectory"
+        )
     require_successful(job)
     path = trajectory_path(settings.data_dir, job.id)
     if not path.is_file():  # pragma: no cover - a successful run always wrote it
@@ -121,19 +156,31 @@ def _trajectory(job: JobRecord, settings: Settings) -> Path:
     return path
 
 
-@router.get("/jobs/{job_id}/trajectory", summary="The H5MD trajectory of a simulate job",
-            response_class=FileResponse, responses={**NOT_FOUND, 200: {"content": {"application/x-hdf5": {}}}})
+@router.get(
+    "/jobs/{job_id}/trajectory",
+    summary="The H5MD trajectory of a simulate job",
+    response_class=FileResponse,
+    responses={**NOT_FOUND, 200: {"content": {"application/x-hdf5": {}}}},
+)
 def trajectory(job: JobDep, settings: SettingsDep) -> FileResponse:
     # The file is written under a temporary name and renamed when complete,
     # and is served only once the job is successful: a partial file is never visible.
-    return FileResponse(_trajectory(job, settings), media_type="application/x-hdf5", filename=f"{job.id}.h5")
+    return FileResponse(
+        _trajectory(job, settings), media_type="application/x-hdf5", filename=f"{job.id}.h5"
+    )
 
 
-@router.get("/jobs/{job_id}/plots/{name}.png", summary="A plot of a simulate job as PNG",
-            response_class=FileResponse, responses={**NOT_FOUND, 200: {"content": {"image/png": {}}}})
+@router.get(
+    "/jobs/{job_id}/plots/{name}.png",
+    summary="A plot of a simulate job as PNG",
+    response_class=FileResponse,
+    responses={**NOT_FOUND, 200: {"content": {"image/png": {}}}},
+)
 def plot(job: JobDep, name: PlotName, settings: SettingsDep) -> FileResponse:
     if job.process not in TRAJECTORY_PROCESSES:
-        raise problems.not_found(f"job {job.id} is a {job.process} job; only simulate jobs have plots")
+        raise problems.not_found(
+            f"job {job.id} is a {job.process} job; only simulate jobs have plots"
+        )
     require_successful(job)
     png = plots.cached_png(name.value, job.outputs or {}, plots_dir(settings.data_dir, job.id))
     return FileResponse(png, media_type="image/png")
@@ -144,13 +191,21 @@ def _sse(event: str, data: Any, event_id: int | None = None) -> str:
     return f"{head}event: {event}\ndata: {json.dumps(data)}\n\n"
 
 
-@router.get("/jobs/{job_id}/events", summary="Status and progress as Server-Sent Events",
-            response_class=StreamingResponse, responses={**NOT_FOUND, 200: {"content": {"text/event-stream": {}}}})
+@router.get(
+    "/jobs/{job_id}/events",
+    summary="Status and progress as Server-Sent Events",
+    response_class=StreamingResponse,
+    responses={**NOT_FOUND, 200: {"content": {"text/event-stream": {}}}},
+)
 async def events(
     job: JobDep,
     store: StoreDep,
-    timeout: Annotated[float, Query(gt=0, le=3600, description="close the stream after this many seconds")] = 600,
-    interval: Annotated[float, Query(ge=0.05, le=10, description="polling interval in seconds")] = 0.5,
+    timeout: Annotated[
+        float, Query(gt=0, le=3600, description="close the stream after this many seconds")
+    ] = 600,
+    interval: Annotated[
+        float, Query(ge=0.05, le=10, description="polling interval in seconds")
+    ] = 0.5,
 ) -> StreamingResponse:
     """One ``status`` event (a statusInfo) each time the job changes, then ``end``
     when it reaches a final state, or ``timeout`` after ``timeout`` seconds."""
@@ -177,5 +232,7 @@ async def events(
             record = await anyio.to_thread.run_sync(store.get, job.id)
 
     return StreamingResponse(
-        stream(), media_type="text/event-stream", headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+        stream(),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
     )

@@ -35,8 +35,12 @@ def landing() -> LandingPage:
         ),
         links=[
             Link(href="/", rel="self", type=JSON, title="this document"),
-            Link(href="/openapi.json", rel="service-desc", type="application/vnd.oai.openapi+json;version=3.0",
-                 title="the API definition"),
+            Link(
+                href="/openapi.json",
+                rel="service-desc",
+                type="application/vnd.oai.openapi+json;version=3.0",
+                title="the API definition",
+            ),
             Link(href="/docs", rel="service-doc", type="text/html", title="the API documentation"),
             Link(href="/conformance", rel=REL_CONFORMANCE, type=JSON, title="conformance classes"),
             Link(href="/processes", rel=REL_PROCESSES, type=JSON, title="processes"),
@@ -52,8 +56,12 @@ def conformance() -> Conformance:
     return Conformance(conformsTo=CONFORMANCE)
 
 
-@router.get("/health", response_model=Health, summary="Service health",
-            responses={503: {"model": Health, "description": "database or workers down"}})
+@router.get(
+    "/health",
+    response_model=Health,
+    summary="Service health",
+    responses={503: {"model": Health, "description": "database or workers down"}},
+)
 def health(settings: SettingsDep, store: StoreDep, executor: ExecutorDep):
     try:
         with store.engine.connect() as conn:
@@ -62,7 +70,12 @@ def health(settings: SettingsDep, store: StoreDep, executor: ExecutorDep):
     except Exception:  # noqa: BLE001 - any failure means the database is not usable
         db_ok = False
     workers = [
-        WorkerState(pid=w.get("pid"), alive=bool(w.get("alive")), jobID=w.get("job_id"), restarts=w.get("restarts", 0))
+        WorkerState(
+            pid=w.get("pid"),
+            alive=bool(w.get("alive")),
+            jobID=w.get("job_id"),
+            restarts=w.get("restarts", 0),
+        )
         for w in executor.info().get("workers", [])
     ]
     pids = [w.pid for w in workers if w.alive and w.pid]
@@ -70,7 +83,9 @@ def health(settings: SettingsDep, store: StoreDep, executor: ExecutorDep):
     body = Health(
         status="ok" if healthy else "degraded",
         db="ok" if db_ok else "error",
-        workers=WorkersHealth(configured=settings.workers, alive=len(pids), pids=pids, processes=workers),
+        workers=WorkersHealth(
+            configured=settings.workers, alive=len(pids), pids=pids, processes=workers
+        ),
         version=__version__,
     )
     return JSONResponse(body.model_dump(mode="json"), status_code=200 if healthy else 503)

@@ -15,25 +15,36 @@ router = APIRouter(tags=["laws"])
 def _links(law: dict) -> list[Link]:
     links = [Link(href=f"/laws/{law['id']}", rel="self", type=JSON, title=law["name"])]
     if law.get("source_job_id"):
-        links.append(Link(href=job_href(law["source_job_id"]), rel="via", type=JSON, title="the fit-law job"))
+        links.append(
+            Link(href=job_href(law["source_job_id"]), rel="via", type=JSON, title="the fit-law job")
+        )
     return links
 
 
 def _summary(law: dict) -> LawSummary:
     return LawSummary(
-        id=law["id"], name=law["name"], created=law["created"], sourceJobID=law.get("source_job_id"),
+        id=law["id"],
+        name=law["name"],
+        created=law["created"],
+        sourceJobID=law.get("source_job_id"),
         links=_links(law),
     )
 
 
 @router.get("/laws", response_model=LawList, summary="List the flocculation laws (oldest first)")
 def list_laws(store: StoreDep) -> LawList:
-    return LawList(laws=[_summary(law) for law in store.list_laws()],
-                   links=[Link(href="/laws", rel="self", type=JSON)])
+    return LawList(
+        laws=[_summary(law) for law in store.list_laws()],
+        links=[Link(href="/laws", rel="self", type=JSON)],
+    )
 
 
-@router.get("/laws/{law_id}", response_model=Law, summary="One law with its coefficients",
-            responses={404: {"model": problems.ProblemDocument, "description": "no such law"}})
+@router.get(
+    "/laws/{law_id}",
+    response_model=Law,
+    summary="One law with its coefficients",
+    responses={404: {"model": problems.ProblemDocument, "description": "no such law"}},
+)
 def get_law(law_id: str, store: StoreDep) -> Law:
     law = store.get_law(law_id)
     if law is None:

@@ -99,9 +99,13 @@ class ExecuteRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     inputs: dict[str, Any] = Field(description="the process inputs; see GET /processes/{id}")
-    outputs: dict[str, Any] | None = Field(None, description="accepted and ignored: all outputs are returned")
+    outputs: dict[str, Any] | None = Field(
+        None, description="accepted and ignored: all outputs are returned"
+    )
     response: Literal["raw", "document"] | None = Field(None, description="accepted and ignored")
-    subscriber: dict[str, Any] | None = Field(None, description="accepted and ignored (no callbacks)")
+    subscriber: dict[str, Any] | None = Field(
+        None, description="accepted and ignored (no callbacks)"
+    )
 
 
 class StatusInfo(Document):
@@ -118,7 +122,9 @@ class StatusInfo(Document):
     finished: dt.datetime | None = None
     updated: dt.datetime | None = None
     parentID: str | None = Field(None, description="the sweep this run belongs to")
-    attempts: int | None = Field(None, description="runs started so far (a dead worker's job is re-run)")
+    attempts: int | None = Field(
+        None, description="runs started so far (a dead worker's job is re-run)"
+    )
     links: list[Link]
 
 

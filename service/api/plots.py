@@ -15,7 +15,10 @@ from pathlib import Path
 from .. import problems
 
 #: plot name -> its title (the routes and the job links use these names)
-PLOTS = {"nf": "N_f(t) with its exponential fit", "sizes": "floc size distribution with its log-normal"}
+PLOTS = {
+    "nf": "N_f(t) with its exponential fit",
+    "sizes": "floc size distribution with its log-normal",
+}
 
 
 def draw(name: str, summary: dict) -> bytes:
@@ -33,7 +36,9 @@ def cached_png(name: str, outputs: dict, folder: Path) -> Path:
         return out
     summary = outputs.get("summary") or {}
     if "fit" not in summary or "size_distribution" not in summary:
-        raise problems.not_found("this run's summary has no fits to plot (it was analysed without them)")
+        raise problems.not_found(
+            "this run's summary has no fits to plot (it was analysed without them)"
+        )
     fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".png", dir=folder)
     try:
         with os.fdopen(fd, "wb") as f:

@@ -37,7 +37,10 @@ router = APIRouter(tags=["processes"])
 
 PROBLEMS = {
     404: {"model": problems.ProblemDocument, "description": "no such process"},
-    413: {"model": problems.ProblemDocument, "description": "over a configured limit (body, particles, steps, output frames, sweep runs)"},
+    413: {
+        "model": problems.ProblemDocument,
+        "description": "over a configured limit (body, particles, steps, output frames, sweep runs)",
+    },
     422: {"model": problems.ProblemDocument, "description": "invalid inputs, each bad field named"},
 }
 
@@ -80,8 +83,9 @@ def _describe(process: Process) -> ProcessDescription:
         for name, prop in schema.get("properties", {}).items()
     }
     outputs = {"result": InputDescription(title="results", schema={"type": "object"})}
-    return ProcessDescription(**_summary(process).model_dump(), inputs=inputs, outputs=outputs,
-                              inputSchema=schema)
+    return ProcessDescription(
+        **_summary(process).model_dump(), inputs=inputs, outputs=outputs, inputSchema=schema
+    )
 
 
 @router.get("/processes", response_model=ProcessList, summary="List the processes")
@@ -92,13 +96,20 @@ def list_processes() -> ProcessList:
     )
 
 
-@router.get("/processes/{process_id}", response_model=ProcessDescription, response_model_by_alias=True,
-            summary="Describe a process and its input schema", responses={404: PROBLEMS[404]})
+@router.get(
+    "/processes/{process_id}",
+    response_model=ProcessDescription,
+    response_model_by_alias=True,
+    summary="Describe a process and its input schema",
+    responses={404: PROBLEMS[404]},
+)
 def describe_process(process: ProcessDep) -> ProcessDescription:
     return _describe(process)
 
 
-def validated_inputs(process: ProcessDep, request: ExecuteRequest, settings: SettingsDep) -> dict[str, Any]:
+def validated_inputs(
+    process: ProcessDep, request: ExecuteRequest, settings: SettingsDep
+) -> dict[str, Any]:
     """The request's inputs parsed by the process's model and checked against the limits.
 
     422 names each bad field (``inputs.D: Input should be greater than 0``); a
@@ -108,13 +119,17 @@ def validated_inputs(process: ProcessDep, request: ExecuteRequest, settings: Set
     try:
         inputs = process.validate(request.inputs)
     except ValidationError as exc:
-        raise problems.invalid_input([{**e, "loc": ("inputs", *e["loc"])} for e in exc.errors()]) from None
+        raise problems.invalid_input(
+            [{**e, "loc": ("inputs", *e["loc"])} for e in exc.errors()]
+        ) from None
     try:
         check_limits(process.id, inputs, settings)
     except LimitError:
         raise
     except (ValueError, ArithmeticError) as exc:  # e.g. a sweep point whose scene is impossible
-        raise problems.invalid_input([{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]) from None
+        raise problems.invalid_input(
+            [{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]
+        ) from None
     return inputs.model_dump(mode="json", exclude_unset=True)
 
 
@@ -129,10 +144,16 @@ def wants_async(prefer: str | None) -> bool:
     status_code=201,
     response_model=StatusInfo,
     responses={
-        200: {"description": "results of a synchronous execution", "content": {"application/json": {}}},
+        200: {
+            "description": "results of a synchronous execution",
+            "content": {"application/json": {}},
+        },
         201: {"description": "job queued; Location points at it"},
         **PROBLEMS,
-        409: {"model": problems.ProblemDocument, "description": "Idempotency-Key reused for another request"},
+        409: {
+            "model": problems.ProblemDocument,
+            "description": "Idempotency-Key reused for another request",
+        },
     },
 )
 def execute(
@@ -146,10 +167,15 @@ def execute(
     idempotency_key: Annotated[str | None, Header(max_length=255)] = None,
 ):
     if idempotency_key is not None and idempotency_key.startswith(CHILD_KEY_PREFIX):
-        raise problems.invalid_input([{
-            "loc": ("header", "idempotency-key"), "type": "value_error",
-            "msg": f"keys starting with {CHILD_KEY_PREFIX!r} are reserved for the runs of sweeps",
-        }])
+        raise problems.invalid_input(
+            [
+                {
+                    "loc": ("header", "idempotency-key"),
+                    "type": "value_error",
+                    "msg": f"keys starting with {CHILD_KEY_PREFIX!r} are reserved for the runs of sweeps",
+                }
+            ]
+        )
     if process.sync and not wants_async(prefer):
         return JSONResponse(run_inline(process, inputs, settings, store))
     record, created = executor.submit(process.id, inputs, idempotency_key=idempotency_key)
@@ -167,4 +193,6 @@ def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any
         # processes return JSON-safe dicts (see processes.py): no jsonable_encoder pass
         return execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
     except ValueError as exc:  # raised by the law for inputs it cannot evaluate
-        raise problems.invalid_input([{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]) from None
+        raise problems.invalid_input(
+            [{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]
+        ) from None

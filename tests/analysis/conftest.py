@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from floclab.engine.result import Result
 from floclab.engine.scene import Scene
 
@@ -57,4 +56,6 @@ def helpers():
     """The helpers above, as a fixture (test modules do not import conftest)."""
     from types import SimpleNamespace
 
-    return SimpleNamespace(synthetic_nf=synthetic_nf, labels_for=labels_for, make_result=make_result)
+    return SimpleNamespace(
+        synthetic_nf=synthetic_nf, labels_for=labels_for, make_result=make_result
+    )

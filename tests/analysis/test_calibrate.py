@@ -4,9 +4,8 @@ import json
 
 import numpy as np
 import pytest
-from pydantic import ValidationError
-
 from floclab.engine import calibrate, closures
+from pydantic import ValidationError
 
 
 def test_lab_series_loads():
@@ -30,8 +29,9 @@ def test_calibration_on_lab_series(model):
         assert value > 0 and 0 < se < 0.1 * value, name
     assert r["fitted"]["D_um"][0] == pytest.approx(20.0)  # starts at D0 = 20 um
     # converged: a restart from the optimum does not move it
-    again = calibrate.calibrate({"model": model, "use_lab_data": True,
-                                 "initial": r["coefficients"]})
+    again = calibrate.calibrate(
+        {"model": model, "use_lab_data": True, "initial": r["coefficients"]}
+    )
     for name, value in r["coefficients"].items():
         assert again["coefficients"][name] == pytest.approx(value, rel=1e-3)
 
@@ -43,8 +43,9 @@ def test_calibration_recovers_known_coefficients():
     t = np.linspace(60.0, 8 * 3600.0, 300)
     D = m.solve(t, 20e-6) * 1e6 * np.exp(rng.normal(0, 0.02, t.size))
     D[0] = 20.0
-    r = calibrate.calibrate({"model": "winterwerp", "t": t.tolist(), "D": D.tolist(), **cond,
-                             "t0": 60.0, "D0": 20.0})
+    r = calibrate.calibrate(
+        {"model": "winterwerp", "t": t.tolist(), "D": D.tolist(), **cond, "t0": 60.0, "D0": 20.0}
+    )
     assert r["coefficients"]["k_A"] == pytest.approx(0.9, rel=0.05)
     assert r["coefficients"]["k_B"] == pytest.approx(2e-5, rel=0.05)
     assert r["equilibrium_um"] == pytest.approx(m.equilibrium() * 1e6, rel=0.02)
@@ -53,9 +54,11 @@ def test_calibration_recovers_known_coefficients():
 def test_request_validation_names_fields():
     with pytest.raises(ValidationError, match="G"):
         calibrate.CalibrationRequest.model_validate(
-            {"model": "winterwerp", "t": [1, 2, 3], "D": [10, 20, 30], "c": 0.05, "D_p": 7e-6})
+            {"model": "winterwerp", "t": [1, 2, 3], "D": [10, 20, 30], "c": 0.05, "D_p": 7e-6}
+        )
     with pytest.raises(ValidationError, match="model"):
         calibrate.CalibrationRequest.model_validate({"model": "other", "use_lab_data": True})
     with pytest.raises(ValidationError, match="initial"):
         calibrate.CalibrationRequest.model_validate(
-            {"model": "paper", "use_lab_data": True, "initial": {"k_A": 1, "k_B": 1}})
+            {"model": "paper", "use_lab_data": True, "initial": {"k_A": 1, "k_B": 1}}
+        )

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from floclab.engine import closures
 
 TRAN = dict(G=50.0, c=0.05, D_p=5e-6, rho_p=2650.0, mu=1e-3, rho_f=1000.0)
@@ -12,7 +11,8 @@ def test_winterwerp_nf2_reaches_closed_form_equilibrium():
     m = closures.winterwerp(k_A=1.35, k_B=1.29e-5, n_f=2.0, q=0.5, **TRAN)
     assert m.p_eff == 1.0
     closed = closures.winterwerp_equilibrium_closed_form(
-        k_A=1.35, k_B=1.29e-5, G=50.0, c=0.05, D_p=5e-6, rho_p=2650.0, mu=1e-3)
+        k_A=1.35, k_B=1.29e-5, G=50.0, c=0.05, D_p=5e-6, rho_p=2650.0, mu=1e-3
+    )
     # by hand: 5e-6 + 1.35 0.05 / (1.29e-5 2650 (1e-3 50 / 1e-10)^0.5) = 93.30 um
     assert closed == pytest.approx(93.30e-6, rel=1e-3)
     assert m.equilibrium() == pytest.approx(closed, rel=1e-10)
@@ -20,14 +20,18 @@ def test_winterwerp_nf2_reaches_closed_form_equilibrium():
     for method in ("LSODA", "Radau", "BDF"):
         D = m.solve(t, 5e-6, method=method)
         assert D[-1] == pytest.approx(closed, rel=1e-4), method
-        assert np.all(np.diff(D) >= -1e-7 * closed)  # monotone growth from D_p (to solver tolerance)
+        assert np.all(
+            np.diff(D) >= -1e-7 * closed
+        )  # monotone growth from D_p (to solver tolerance)
     # from above, the model breaks flocs down to the same size
     D = m.solve(t, 3 * closed)
     assert D[-1] == pytest.approx(closed, rel=1e-4)
     assert D.min() >= 5e-6
 
 
-@pytest.mark.parametrize("k_A,methods", [(1e-3, ("LSODA", "Radau", "BDF")), (1e-6, ("LSODA", "Radau"))])
+@pytest.mark.parametrize(
+    "k_A,methods", [(1e-3, ("LSODA", "Radau", "BDF")), (1e-6, ("LSODA", "Radau"))]
+)
 def test_size_never_below_primary_particle(k_A, methods):
     # breakup-dominated (p = 0.5, non-Lipschitz at D_p): the equilibrium sits
     # a hair above D_p, (D_e - D_p)/D_p = 2.8e-14 and 2.8e-20

@@ -4,7 +4,6 @@ import json
 
 import numpy as np
 import pytest
-
 from floclab.engine import analysis
 from floclab.engine.scene import Scene
 
@@ -35,18 +34,22 @@ def test_discrete_lognormal_recovers_parameters_of_rounded_samples(mu):
 def test_goodness_of_fit_detects_a_wrong_shape():
     rng = np.random.default_rng(3)
     bimodal = np.concatenate([np.ones(5000), np.full(5000, 30.0)])
-    good = analysis.fit_lognormal(np.maximum(np.rint(rng.lognormal(1.0, 0.6, 10000)), 1), discrete=True)
+    good = analysis.fit_lognormal(
+        np.maximum(np.rint(rng.lognormal(1.0, 0.6, 10000)), 1), discrete=True
+    )
     bad = analysis.fit_lognormal(bimodal, discrete=True)
     assert bad["ks"] > 0.2 > good["ks"]
 
 
 def test_size_distribution_counts_by_hand():
     t = np.array([0.0, 1.0, 2.0])
-    labels = np.array([
-        [0, 1, 2, 3, 4, 5],  # outside the window
-        [0, 0, 1, 1, 1, 2],  # sizes 2, 3, 1
-        [0, 0, 0, 0, 1, 1],  # sizes 4, 2
-    ])
+    labels = np.array(
+        [
+            [0, 1, 2, 3, 4, 5],  # outside the window
+            [0, 0, 1, 1, 1, 2],  # sizes 2, 3, 1
+            [0, 0, 0, 0, 1, 1],  # sizes 4, 2
+        ]
+    )
     fsd = analysis.size_distribution(labels, t, (1.0, 2.0))
     assert fsd["sizes"] == [1, 2, 3, 4]
     assert fsd["counts"] == [1, 2, 1, 1]

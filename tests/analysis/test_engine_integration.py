@@ -15,7 +15,9 @@ from floclab.engine.scene import Scene  # noqa: E402
 
 @pytest.fixture(scope="module")
 def runs():
-    return [engine.simulate(Scene(N=60, D=0.1, St=0.5, Co=0.01, t_end=20.0, seed=s)) for s in (1, 2)]
+    return [
+        engine.simulate(Scene(N=60, D=0.1, St=0.5, Co=0.01, t_end=20.0, seed=s)) for s in (1, 2)
+    ]
 
 
 def test_summary_of_a_real_run_is_consistent(runs):

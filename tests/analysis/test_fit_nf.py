@@ -4,9 +4,8 @@ import math
 
 import numpy as np
 import pytest
-from scipy import optimize
-
 from floclab.engine import analysis
+from scipy import optimize
 
 T = np.arange(0.0, 200.0 + 1e-9, 0.5)
 

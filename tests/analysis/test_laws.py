@@ -5,9 +5,8 @@ import math
 
 import numpy as np
 import pytest
-from pydantic import ValidationError
-
 from floclab.engine import laws, units
+from pydantic import ValidationError
 
 P = dict(St=0.5, Co=0.01, D=0.05, phi=0.03, rho_s=2.0, W=0.5)
 
@@ -54,9 +53,14 @@ def test_nbar_and_floc_size():
 def test_vectorised_equals_pointwise():
     rng = np.random.default_rng(0)
     n = 500
-    arr = dict(St=np.exp(rng.uniform(np.log(0.01), np.log(9), n)), Co=rng.uniform(1e-4, 0.03, n),
-               D=rng.uniform(0.04, 0.1, n), phi=rng.uniform(0.004, 0.09, n),
-               rho_s=rng.uniform(1, 3, n), W=rng.uniform(0, 2, n))
+    arr = dict(
+        St=np.exp(rng.uniform(np.log(0.01), np.log(9), n)),
+        Co=rng.uniform(1e-4, 0.03, n),
+        D=rng.uniform(0.04, 0.1, n),
+        phi=rng.uniform(0.004, 0.09, n),
+        rho_s=rng.uniform(1, 3, n),
+        W=rng.uniform(0, 2, n),
+    )
     N = rng.integers(20, 440, n).astype(float)
     vec_n, vec_b = laws.n_max(**arr, N=N), laws.b_coefficient(**arr)
     for i in range(0, n, 37):
@@ -90,16 +94,26 @@ def synthetic_records(n_per_branch, rng, noise=0.02, W=None):
     recs = []
     for lo, hi, branch, pref in ((0.01, 0.7, TRUE_LOW, 0.6), (0.7001, 9.0, TRUE_HIGH, 0.25)):
         for _ in range(n_per_branch):
-            x = dict(St=math.exp(rng.uniform(math.log(lo), math.log(hi))),
-                     Co=math.exp(rng.uniform(math.log(1.5e-4), math.log(0.025))),
-                     D=rng.uniform(0.04, 0.1), phi=rng.uniform(0.0042, 0.09),
-                     rho_s=rng.uniform(1, 3), W=rng.uniform(0, 2) if W is None else W)
+            x = dict(
+                St=math.exp(rng.uniform(math.log(lo), math.log(hi))),
+                Co=math.exp(rng.uniform(math.log(1.5e-4), math.log(0.025))),
+                D=rng.uniform(0.04, 0.1),
+                phi=rng.uniform(0.0042, 0.09),
+                rho_s=rng.uniform(1, 3),
+                W=rng.uniform(0, 2) if W is None else W,
+            )
             xs = dict(x, W1=x["W"] + 1)
             nmax = 50.0 * math.prod(xs[k] ** e for k, e in TRUE_N.items())
             b = -pref * math.prod(xs[k] ** e for k, e in branch.items())
             N = 1e7  # never capped
-            recs.append(dict(x, N=N, n_f_min=N / (nmax * math.exp(rng.normal(0, noise))),
-                             b=b * math.exp(rng.normal(0, noise))))
+            recs.append(
+                dict(
+                    x,
+                    N=N,
+                    n_f_min=N / (nmax * math.exp(rng.normal(0, noise))),
+                    b=b * math.exp(rng.normal(0, noise)),
+                )
+            )
     return recs
 
 
@@ -107,8 +121,11 @@ def test_refit_recovers_known_exponents():
     rng = np.random.default_rng(42)
     recs = synthetic_records(60, rng)
     law = laws.refit_law(recs, n_boot=100, seed=1)
-    for part, true, pref in ((law.n_max, TRUE_N, 50.0), (law.b_low, TRUE_LOW, 0.6),
-                             (law.b_high, TRUE_HIGH, 0.25)):
+    for part, true, pref in (
+        (law.n_max, TRUE_N, 50.0),
+        (law.b_low, TRUE_LOW, 0.6),
+        (law.b_high, TRUE_HIGH, 0.25),
+    ):
         assert part.source == "refit" and part.fixed == []
         assert part.prefactor == pytest.approx(pref, rel=0.1)
         for k, e in true.items():
@@ -129,10 +146,18 @@ def test_paper_law_deviation_on_its_own_values_is_zero():
     rng = np.random.default_rng(3)
     recs = []
     for _ in range(20):
-        x = dict(St=rng.uniform(0.01, 9), Co=rng.uniform(1e-3, 0.02), D=rng.uniform(0.04, 0.1),
-                 phi=rng.uniform(0.005, 0.09), rho_s=rng.uniform(1, 3), W=rng.uniform(0, 2))
+        x = dict(
+            St=rng.uniform(0.01, 9),
+            Co=rng.uniform(1e-3, 0.02),
+            D=rng.uniform(0.04, 0.1),
+            phi=rng.uniform(0.005, 0.09),
+            rho_s=rng.uniform(1, 3),
+            W=rng.uniform(0, 2),
+        )
         N = 1e6
-        recs.append(dict(x, N=N, n_f_min=N / float(laws.n_max(**x)), b=float(laws.b_coefficient(**x))))
+        recs.append(
+            dict(x, N=N, n_f_min=N / float(laws.n_max(**x)), b=float(laws.b_coefficient(**x)))
+        )
     dev = laws.law_deviation(laws.paper_law(), recs)
     assert dev["N_max"]["share_within_30pct"] == 1.0
     assert dev["N_max"]["worst"][0]["ratio"] == pytest.approx(1.0, rel=1e-9)
@@ -142,9 +167,9 @@ def test_refit_exclusions_and_held_exponents():
     rng = np.random.default_rng(5)
     recs = synthetic_records(30, rng, W=0.0)  # W never varies: its exponent is held
     base = dict(recs[0])
-    recs.append(dict(base, n_f_min=base["N"], b=-0.01))   # no aggregation
-    recs.append(dict(base, n_f_min=1.0))                   # everything in one floc
-    recs.append(dict(base, b=0.0))                         # no measurable decay
+    recs.append(dict(base, n_f_min=base["N"], b=-0.01))  # no aggregation
+    recs.append(dict(base, n_f_min=1.0))  # everything in one floc
+    recs.append(dict(base, b=0.0))  # no measurable decay
     law = laws.refit_law(recs, n_boot=20)
     reasons = {(e["index"], tuple(e["fits"])) for e in law.excluded}
     assert reasons == {(60, ("N_max", "b")), (61, ("N_max",)), (62, ("b",))}
@@ -185,8 +210,9 @@ def test_predict_physical_tran_case():
     d = units.to_dimensionless(**TRAN)
     nmax = float(laws.n_max(d["St"], d["Co"], d["D"], d["phi"], d["rho_s"], d["W"], a1=500))
     # the bare law (a1 = 1) is below one particle per floc here: the floor applies after a1
-    assert float(laws.n_max(d["St"], d["Co"], d["D"], d["phi"], d["rho_s"], d["W"],
-                            floor=False)) == pytest.approx(nmax / 500, rel=1e-12)
+    assert float(
+        laws.n_max(d["St"], d["Co"], d["D"], d["phi"], d["rho_s"], d["W"], floor=False)
+    ) == pytest.approx(nmax / 500, rel=1e-12)
     assert out["N_max"] == pytest.approx(nmax, rel=1e-12)
     assert out["D_f_eq_um"] == pytest.approx(math.sqrt(nmax) * 5.0, rel=1e-12)
     # about 89 um for the paper's 50 mg/l calibration (volume-concentration phi)
@@ -212,12 +238,15 @@ def test_predict_dimensionless_with_cap():
     assert out["D_f"][-1] == pytest.approx(20.0 * 0.05, rel=1e-9)
 
 
-@pytest.mark.parametrize("body,field", [
-    ({"physical": dict(TRAN, D_p=5.0)}, "D_p"),
-    ({"physical": {k: v for k, v in TRAN.items() if k != "G"}}, "G"),
-    ({"physical": TRAN, "a1": -1}, "a1"),
-    ({"physical": TRAN, "n_f": 4}, "n_f"),
-])
+@pytest.mark.parametrize(
+    "body,field",
+    [
+        ({"physical": dict(TRAN, D_p=5.0)}, "D_p"),
+        ({"physical": {k: v for k, v in TRAN.items() if k != "G"}}, "G"),
+        ({"physical": TRAN, "a1": -1}, "a1"),
+        ({"physical": TRAN, "n_f": 4}, "n_f"),
+    ],
+)
 def test_predict_validation_names_fields(body, field):
     with pytest.raises(ValidationError) as err:
         laws.PredictRequest.model_validate(body)

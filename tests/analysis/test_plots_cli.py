@@ -7,13 +7,28 @@ import json
 import httpx
 import numpy as np
 import pytest
-
 from floclab.engine import analysis, calibrate, cli_analysis, laws, plots
 from floclab.engine.scene import Scene
 
 PNG = b"\x89PNG\r\n\x1a\n"
-TRAN = ["--G", "50", "--c-mg-l", "50", "--D-p-um", "5", "--rho-p", "2650", "--rho-f", "1000",
-        "--mu", "1e-3", "--a1", "500", "--a2", "35"]
+TRAN = [
+    "--G",
+    "50",
+    "--c-mg-l",
+    "50",
+    "--D-p-um",
+    "5",
+    "--rho-p",
+    "2650",
+    "--rho-f",
+    "1000",
+    "--mu",
+    "1e-3",
+    "--a1",
+    "500",
+    "--a2",
+    "35",
+]
 
 
 def parser():
@@ -50,15 +65,28 @@ def test_plots_are_png(summary, tmp_path):
     rng = np.random.default_rng(1)
     recs = []
     for _ in range(30):
-        x = dict(St=float(rng.uniform(0.05, 5)), Co=float(rng.uniform(1e-3, 0.02)),
-                 D=float(rng.uniform(0.04, 0.1)), phi=float(rng.uniform(0.005, 0.09)),
-                 rho_s=float(rng.uniform(1, 3)), W=float(rng.uniform(0, 2)))
-        recs.append(dict(x, N=1e6, n_f_min=1e6 / float(laws.n_max(**x)) * rng.uniform(0.8, 1.2),
-                         b=float(laws.b_coefficient(**x)) * rng.uniform(0.8, 1.2)))
+        x = dict(
+            St=float(rng.uniform(0.05, 5)),
+            Co=float(rng.uniform(1e-3, 0.02)),
+            D=float(rng.uniform(0.04, 0.1)),
+            phi=float(rng.uniform(0.005, 0.09)),
+            rho_s=float(rng.uniform(1, 3)),
+            W=float(rng.uniform(0, 2)),
+        )
+        recs.append(
+            dict(
+                x,
+                N=1e6,
+                n_f_min=1e6 / float(laws.n_max(**x)) * rng.uniform(0.8, 1.2),
+                b=float(laws.b_coefficient(**x)) * rng.uniform(0.8, 1.2),
+            )
+        )
     assert _is_png(plots.plot_law_deviation(laws.refit_law(recs, n_boot=10), recs))
     cal = calibrate.calibrate({"model": "paper", "use_lab_data": True})
     assert _is_png(plots.plot_calibration([cal]))
-    assert _is_png(plots.plot_prediction(laws.predict({"physical": {"G": 50, "c": 0.05, "D_p": 5e-6}})))
+    assert _is_png(
+        plots.plot_prediction(laws.predict({"physical": {"G": 50, "c": 0.05, "D_p": 5e-6}}))
+    )
 
 
 def test_analyze_results_table_and_plots(summary, tmp_path):
@@ -90,9 +118,14 @@ def test_predict_command_local(tmp_path):
     code, out, _ = run(["predict", *TRAN, "--t", "0", "600", "3600", "--plot-dir", str(tmp_path)])
     assert code == 0
     assert "D_f,eq [um]" in out and "Co" in out
-    direct = laws.predict({"physical": {"G": 50, "c": 0.05, "D_p": 5e-6, "rho_p": 2650,
-                                        "rho_f": 1000, "mu": 1e-3}, "a1": 500, "a2": 35,
-                           "t": [0, 600, 3600]})
+    direct = laws.predict(
+        {
+            "physical": {"G": 50, "c": 0.05, "D_p": 5e-6, "rho_p": 2650, "rho_f": 1000, "mu": 1e-3},
+            "a1": 500,
+            "a2": 35,
+            "t": [0, 600, 3600],
+        }
+    )
     assert f"{direct['D_f_eq_um']:.6g}" in out
     assert (tmp_path / "predict.png").read_bytes()[:8] == PNG
     # the same from a JSON file
@@ -123,7 +156,10 @@ def test_predict_command_server(monkeypatch):
     assert json.loads(out)["D_f_eq_um"] == pytest.approx(89.0, rel=0.03)
 
     def failing_post(url, json=None, headers=None, timeout=None):
-        problem = {"title": "invalid input", "errors": [{"field": "inputs.physical.G", "message": "bad"}]}
+        problem = {
+            "title": "invalid input",
+            "errors": [{"field": "inputs.physical.G", "message": "bad"}],
+        }
         return httpx.Response(422, json=problem, request=httpx.Request("POST", url))
 
     monkeypatch.setattr(httpx, "post", failing_post)
@@ -141,12 +177,35 @@ def test_calibrate_command(tmp_path):
     lab = calibrate.load_lab_series()
     f = tmp_path / "series.csv"
     f.write_text("t_s,D_um\n" + "\n".join(f"{t},{d}" for t, d in zip(lab["t_s"], lab["D50_um"])))
-    code, out, err = run(["calibrate", "--model", "paper", "--csv", str(f), "--G", "35", "--c", "0.05",
-                          "--D-p", "7e-6", "--rho-p", "2500", "--n-f", "2.5", "--t0", "60",
-                          "--D0", "20", "--json"])
+    code, out, err = run(
+        [
+            "calibrate",
+            "--model",
+            "paper",
+            "--csv",
+            str(f),
+            "--G",
+            "35",
+            "--c",
+            "0.05",
+            "--D-p",
+            "7e-6",
+            "--rho-p",
+            "2500",
+            "--n-f",
+            "2.5",
+            "--t0",
+            "60",
+            "--D0",
+            "20",
+            "--json",
+        ]
+    )
     assert code == 0, err
     ref = calibrate.calibrate({"model": "paper", "use_lab_data": True})
-    assert json.loads(out)[0]["coefficients"]["a1"] == pytest.approx(ref["coefficients"]["a1"], rel=1e-6)
+    assert json.loads(out)[0]["coefficients"]["a1"] == pytest.approx(
+        ref["coefficients"]["a1"], rel=1e-6
+    )
     code, _, err = run(["calibrate", "--model", "paper", "--csv", str(f)])
     assert code == 2 and "G" in err
 

@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-
 from floclab.engine import units
 
 TRAN = dict(G=50.0, rho_f=1000.0, mu=1e-3, D_p=5e-6, rho_p=2650.0, A_H=1e-20, c=0.05)
@@ -32,9 +31,13 @@ def test_stokes_number_is_not_independent():
     rng = np.random.default_rng(0)
     n = 50
     d = units.to_dimensionless(
-        G=rng.uniform(5, 200, n), rho_f=rng.uniform(990, 1030, n), mu=rng.uniform(8e-4, 1.5e-3, n),
-        D_p=rng.uniform(1e-6, 3e-5, n), rho_p=rng.uniform(1500, 2700, n),
-        A_H=rng.uniform(1e-21, 1e-19, n), c=rng.uniform(0.01, 1, n),
+        G=rng.uniform(5, 200, n),
+        rho_f=rng.uniform(990, 1030, n),
+        mu=rng.uniform(8e-4, 1.5e-3, n),
+        D_p=rng.uniform(1e-6, 3e-5, n),
+        rho_p=rng.uniform(1500, 2700, n),
+        A_H=rng.uniform(1e-21, 1e-19, n),
+        c=rng.uniform(0.01, 1, n),
     )
     np.testing.assert_allclose(d["St"], d["rho_s"] * d["D"] ** 2 / 72.0, rtol=1e-12)
 
@@ -42,14 +45,28 @@ def test_stokes_number_is_not_independent():
 def test_round_trip_physical_dimensionless_physical():
     rng = np.random.default_rng(1)
     n = 200
-    phys = dict(G=rng.uniform(5, 200, n), rho_f=rng.uniform(990, 1030, n),
-                mu=rng.uniform(8e-4, 1.5e-3, n), D_p=rng.uniform(1e-6, 3e-5, n),
-                rho_p=rng.uniform(1500, 2700, n), A_H=rng.uniform(1e-21, 1e-19, n),
-                c=rng.uniform(0.01, 1, n))
+    phys = dict(
+        G=rng.uniform(5, 200, n),
+        rho_f=rng.uniform(990, 1030, n),
+        mu=rng.uniform(8e-4, 1.5e-3, n),
+        D_p=rng.uniform(1e-6, 3e-5, n),
+        rho_p=rng.uniform(1500, 2700, n),
+        A_H=rng.uniform(1e-21, 1e-19, n),
+        c=rng.uniform(0.01, 1, n),
+    )
     for mapping in ("volume", "spacing"):
         d = units.to_dimensionless(**phys, c_to_phi=mapping)
-        back = units.to_physical(D=d["D"], rho_s=d["rho_s"], Co=d["Co"], phi=d["phi"], W=d["W"],
-                                 G=phys["G"], rho_f=phys["rho_f"], mu=phys["mu"], c_to_phi=mapping)
+        back = units.to_physical(
+            D=d["D"],
+            rho_s=d["rho_s"],
+            Co=d["Co"],
+            phi=d["phi"],
+            W=d["W"],
+            G=phys["G"],
+            rho_f=phys["rho_f"],
+            mu=phys["mu"],
+            c_to_phi=mapping,
+        )
         for key in ("D_p", "rho_p", "A_H", "c"):
             np.testing.assert_allclose(back[key], phys[key], rtol=1e-12)
         np.testing.assert_allclose(back["St"], d["St"], rtol=1e-12)
@@ -61,8 +78,9 @@ def test_round_trip_dimensionless_physical_dimensionless():
     flow = dict(G=35.0, rho_f=998.2, mu=1.0e-3)
     dim = dict(D=0.05, rho_s=2.5, Co=0.003, phi=2e-5)
     phys = units.to_physical(**dim, **flow)
-    d = units.to_dimensionless(**flow, D_p=phys["D_p"], rho_p=phys["rho_p"], A_H=phys["A_H"],
-                               c=phys["c"], W=0.3)
+    d = units.to_dimensionless(
+        **flow, D_p=phys["D_p"], rho_p=phys["rho_p"], A_H=phys["A_H"], c=phys["c"], W=0.3
+    )
     for key, value in dim.items():
         assert d[key] == pytest.approx(value, rel=1e-12)
     assert d["W"] == 0.3
@@ -72,7 +90,8 @@ def test_round_trip_dimensionless_physical_dimensionless():
 def test_spacing_mapping_by_hand():
     phi_v = 0.05 / 2650
     assert units.concentration_to_phi(0.05, 2650.0, "spacing") == pytest.approx(
-        (math.pi / 6) ** (1 / 3) * phi_v ** (2 / 3), rel=1e-12)
+        (math.pi / 6) ** (1 / 3) * phi_v ** (2 / 3), rel=1e-12
+    )
 
 
 def test_water_at_20c():
@@ -81,7 +100,9 @@ def test_water_at_20c():
     assert w["mu"] == pytest.approx(1.0016e-3, rel=0.01)  # IAPWS value 1.0016 mPa s
 
 
-@pytest.mark.parametrize("field,value", [("G", -1.0), ("D_p", 0.0), ("c", float("nan")), ("A_H", -1e-20)])
+@pytest.mark.parametrize(
+    "field,value", [("G", -1.0), ("D_p", 0.0), ("c", float("nan")), ("A_H", -1e-20)]
+)
 def test_bad_input_names_the_field(field, value):
     kw = dict(TRAN)
     kw[field] = value

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-
 from floclab.engine import integrate as ig
 from floclab.engine.neighbors import VerletList
 from floclab.engine.scene import Scene
@@ -19,11 +18,25 @@ def pair_state(scene: Scene, x, u=None, w=None):
     nl.rebuild(x, scene.Lx, scene.Ly, scene.list_cutoff)
     cap = nl.nbr.shape[0]
     return {
-        "x": x, "u": u, "w": w, "F": np.zeros((n, 2)), "T": np.zeros(n), "nl": nl,
-        "lub": (np.zeros(cap, np.int64), np.zeros(cap, np.int64), np.zeros((cap, 2)), np.zeros(cap)),
+        "x": x,
+        "u": u,
+        "w": w,
+        "F": np.zeros((n, 2)),
+        "T": np.zeros(n),
+        "nl": nl,
+        "lub": (
+            np.zeros(cap, np.int64),
+            np.zeros(cap, np.int64),
+            np.zeros((cap, 2)),
+            np.zeros(cap),
+        ),
         "prm": ig.parameter_array(scene),
-        "flags": (scene.contact, scene.contact and scene.friction, scene.lubrication,
-                  scene.uses_cohesion),
+        "flags": (
+            scene.contact,
+            scene.contact and scene.friction,
+            scene.lubrication,
+            scene.uses_cohesion,
+        ),
         "info": np.zeros(ig.N_INFO, np.int64),
         "stats": np.zeros(1),
     }
@@ -31,9 +44,23 @@ def pair_state(scene: Scene, x, u=None, w=None):
 
 def eval_pair_forces(st) -> int:
     nl = st["nl"]
-    return ig.pair_forces(st["x"], st["u"], st["w"], st["F"], st["T"], nl.start, nl.nbr,
-                          nl.shift, nl.spring, nl.kn, *st["lub"], st["prm"], *st["flags"],
-                          st["info"], st["stats"])
+    return ig.pair_forces(
+        st["x"],
+        st["u"],
+        st["w"],
+        st["F"],
+        st["T"],
+        nl.start,
+        nl.nbr,
+        nl.shift,
+        nl.spring,
+        nl.kn,
+        *st["lub"],
+        st["prm"],
+        *st["flags"],
+        st["info"],
+        st["stats"],
+    )
 
 
 def contact_only(**kw) -> Scene:

@@ -1,9 +1,7 @@
 """Contact model: restitution, duration, Coulomb limit, rolling sign convention."""
 
-
 import numpy as np
 import pytest
-
 from floclab.engine import simulate
 from floclab.engine.runner import InitialState
 
@@ -35,7 +33,9 @@ def test_head_on_collision_restitution_and_duration(v):
     inside = np.flatnonzero(res.gap <= zmin)
     assert inside.size > 5
     k0, k1 = inside[0], inside[-1]
-    duration = _crossing(res.t, res.gap, k1, k1 + 1, zmin) - _crossing(res.t, res.gap, k0 - 1, k0, zmin)
+    duration = _crossing(res.t, res.gap, k1, k1 + 1, zmin) - _crossing(
+        res.t, res.gap, k0 - 1, k0, zmin
+    )
     g_after = res.velocities[-1, 0, 0] - res.velocities[-1, 1, 0]
     e = -g_after / v
     assert e == pytest.approx(0.97, rel=0.01)
@@ -73,8 +73,9 @@ def test_coulomb_limit_in_the_kernel():
     scene = contact_only()
     D, zmin = scene.D, scene.zeta_min
     for slip, sliding in ((1e-4, False), (5.0, True)):
-        st = pair_state(scene, [[0.5, 0.5], [0.5 + D + zmin - 1e-4, 0.5]],
-                        u=[[0.0, slip], [0.0, 0.0]])
+        st = pair_state(
+            scene, [[0.5, 0.5], [0.5 + D + zmin - 1e-4, 0.5]], u=[[0.0, slip], [0.0, 0.0]]
+        )
         eval_pair_forces(st)
         fn = abs(st["F"][0, 0])
         ft = abs(st["F"][0, 1])

@@ -5,7 +5,6 @@ least-squares slopes of log(error) against log(dt) over substeps 10..80.
 """
 
 import numpy as np
-
 from floclab.engine import Scene, simulate
 from floclab.engine.runner import InitialState
 
@@ -15,9 +14,11 @@ SUBSTEPS = [10, 20, 40, 80]
 def _errors(scene_kw, initials):
     errs = []
     for x0, u0 in initials:
-        def run(sub):
+
+        def run(sub, x0=x0, u0=u0):
             s = Scene(N=2, D=0.1, t_end=0.3, output_interval=0.05, substeps=sub, **scene_kw)
             return simulate(s, initial=InitialState(x0, u0)).positions[-1]
+
         ref = run(640)
         errs.append([np.abs(run(s) - ref).max() for s in SUBSTEPS])
     rms = np.sqrt((np.array(errs) ** 2).mean(0))
@@ -28,8 +29,9 @@ def _errors(scene_kw, initials):
 def _initials(n, seed=0):
     rng = np.random.default_rng(seed)
     x0 = np.array([[0.6, 0.7], [0.72, 0.73]])
-    return [(x0, np.array([[0.3, 0.05], [-0.2, 0.0]]) + rng.normal(0, 0.05, (2, 2)))
-            for _ in range(n)]
+    return [
+        (x0, np.array([[0.3, 0.05], [-0.2, 0.0]]) + rng.normal(0, 0.05, (2, 2))) for _ in range(n)
+    ]
 
 
 def test_smooth_forces_converge_at_second_order():

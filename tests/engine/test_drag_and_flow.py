@@ -3,7 +3,6 @@
 import math
 
 import numpy as np
-
 from floclab.engine import Scene, simulate
 from floclab.engine.flow import stream_function, velocity
 from floclab.engine.runner import InitialState
@@ -14,7 +13,9 @@ def test_flow_is_divergence_free_and_matches_stream_function():
     p = rng.random((200, 2)) * 2
     h = 1e-6
     ex, ey = np.array([h, 0]), np.array([0, h])
-    div = ((velocity(p + ex) - velocity(p - ex))[:, 0] + (velocity(p + ey) - velocity(p - ey))[:, 1]) / (2 * h)
+    div = (
+        (velocity(p + ex) - velocity(p - ex))[:, 0] + (velocity(p + ey) - velocity(p - ey))[:, 1]
+    ) / (2 * h)
     assert np.abs(div).max() < 1e-8
     # u = d psi / dy, v = -d psi / dx
     u = (stream_function(p + ey) - stream_function(p - ey)) / (2 * h)
@@ -61,8 +62,9 @@ def test_single_particle_with_gravity_matches_converged_reference():
         uf = velocity(s[:2])
         return [s[2], s[3], -(s[2] - uf[0]) / St, -(s[3] - uf[1]) / St - W / St]
 
-    ref = solve_ivp(rhs, (0, 3.0), [*x0, 0.0, 0.0], method="DOP853", rtol=1e-11,
-                    atol=1e-13, t_eval=res.t)
+    ref = solve_ivp(
+        rhs, (0, 3.0), [*x0, 0.0, 0.0], method="DOP853", rtol=1e-11, atol=1e-13, t_eval=res.t
+    )
     L = 2.0
     dx = res.positions[:, 0, :] - ref.y[:2].T
     dx -= L * np.round(dx / L)
@@ -73,8 +75,7 @@ def test_single_particle_with_gravity_matches_converged_reference():
 def test_near_tracer_follows_its_streamline():
     """St = 1e-3: inertial drift off the streamline is O(St); psi keeps within 0.5 %."""
     # lubrication off: its explicit tangential part would limit dt at St = 1e-3
-    scene = Scene(N=1, D=0.02, St=1e-3, Co=0.0, t_end=12.0, output_interval=0.1,
-                  lubrication=False)
+    scene = Scene(N=1, D=0.02, St=1e-3, Co=0.0, t_end=12.0, output_interval=0.1, lubrication=False)
     x0 = np.array([[0.5, 0.3]])
     res = simulate(scene, initial=InitialState(x0, velocity(x0)))
     psi = stream_function(res.positions[:, 0])
@@ -89,9 +90,8 @@ def test_sincospi_matches_libm_to_a_few_ulp():
     """The engine's own sin/cos of pi x against math.sin/cos on exactly
     reduced arguments (|x| <= 1, where pi x rounds by at most 1 ulp), plus
     the quadrant points and large unwrapped positions."""
-    from numba import njit
-
     from floclab.engine.flow import sincospi
+    from numba import njit
 
     @njit
     def evaluate(xs, out):

@@ -8,7 +8,6 @@ count in its flocs, and actually flocculate when cohesion is strong.
 
 import numpy as np
 import pytest
-
 from floclab.engine import Scene, simulate
 
 BASE = dict(D=0.1, N=50, St=0.1, Co=5e-4, rho_s=1.0, W=0.0, t_end=4.0)

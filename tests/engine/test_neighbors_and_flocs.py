@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from floclab.engine import Scene, simulate
 from floclab.engine.flocs import label_flocs
 from floclab.engine.neighbors import VerletList
@@ -12,7 +11,7 @@ from floclab.engine.runner import InitialState
 def _brute_pairs(x, L, rc):
     out = set()
     for i in range(len(x)):
-        d = x[i + 1:] - x[i]
+        d = x[i + 1 :] - x[i]
         d -= L * np.round(d / L)
         for k in np.flatnonzero((d**2).sum(1) < rc * rc):
             out.add((i, i + 1 + int(k)))
@@ -46,12 +45,17 @@ def test_verlet_list_equals_brute_force(n, box):
 def test_floc_labels_hand_made():
     D = 0.1
     bond = D + D / 40  # gap below lambda/2 = D/40 bonds
-    x = np.array([
-        [0.50, 0.50], [0.50 + bond * 0.999, 0.50],  # bonded pair
-        [1.20, 1.20],  # alone
-        [0.02, 1.00], [2.0 - (bond - 0.02) * 0.999, 1.00],  # bonded across x = 0
-        [1.50, 0.50], [1.50 + bond * 1.001, 0.50],  # just not bonded
-    ])
+    x = np.array(
+        [
+            [0.50, 0.50],
+            [0.50 + bond * 0.999, 0.50],  # bonded pair
+            [1.20, 1.20],  # alone
+            [0.02, 1.00],
+            [2.0 - (bond - 0.02) * 0.999, 1.00],  # bonded across x = 0
+            [1.50, 0.50],
+            [1.50 + bond * 1.001, 0.50],  # just not bonded
+        ]
+    )
     labels, n_f = label_flocs(x, D, 2.0, 2.0)
     assert n_f == 5
     assert list(labels) == [0, 0, 1, 2, 2, 3, 4]
@@ -128,7 +132,8 @@ def test_tiny_particles_in_a_big_box_need_little_memory(tmp_path):
         "simulate(Scene(N=500, Lx=1000, Ly=1000, t_end=0.004, output_interval=0.004))\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=300, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+    )
     grown_kb = int(out.stdout.strip().splitlines()[-1])
     assert grown_kb < 100_000

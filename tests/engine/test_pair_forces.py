@@ -4,9 +4,8 @@ import math
 
 import numpy as np
 import pytest
-
 from floclab.engine import Scene
-from floclab.engine.runner import simulate, InitialState
+from floclab.engine.runner import InitialState, simulate
 from floclab.engine.scene import K2_SLOPES
 
 from .helpers import eval_pair_forces, pair_state
@@ -70,7 +69,9 @@ def test_tangential_lubrication_matches_formula(variant, zeta_over_D):
     assert st["T"][0] == pytest.approx(R * expected, rel=1e-12)
     assert st["T"][1] == pytest.approx(R * expected, rel=1e-12)
     # the pair is in the lubrication list with factor 1 - exp(-dt/2 * D / (4 St zeta))
-    assert st["lub"][3][0] == pytest.approx(1 - math.exp(-scene.time_step / 2 * D / (4 * St * zeta)), rel=1e-12)
+    assert st["lub"][3][0] == pytest.approx(
+        1 - math.exp(-scene.time_step / 2 * D / (4 * St * zeta)), rel=1e-12
+    )
 
 
 def test_implicit_normal_lubrication_matches_the_force_for_a_short_step():
@@ -78,14 +79,16 @@ def test_implicit_normal_lubrication_matches_the_force_for_a_short_step():
     lubrication update changes the approach speed by the Cox-Brenner force:
     m du = -m D gn / (8 St zeta) dt, within 1 % (the exponential's curvature)."""
     St, zeta = 1.0, 0.05 * D
-    scene = Scene(N=2, D=D, St=St, Co=0.0, dt=1e-6, T_c=4e-3, t_end=1e-6,
-                  output_interval=1e-6, contact=False)
+    scene = Scene(
+        N=2, D=D, St=St, Co=0.0, dt=1e-6, T_c=4e-3, t_end=1e-6, output_interval=1e-6, contact=False
+    )
     a = (D + zeta) / 2
     g = 0.01
     # symmetric about the stagnation point (1, 1): the fluid velocities are
     # -+ sin(pi a) / pi, a difference the drag relaxes towards
-    res = simulate(scene, initial=InitialState([[1 - a, 1.0], [1 + a, 1.0]],
-                                               [[g / 2, 0], [-g / 2, 0]]))
+    res = simulate(
+        scene, initial=InitialState([[1 - a, 1.0], [1 + a, 1.0]], [[g / 2, 0], [-g / 2, 0]])
+    )
     dg = (res.velocities[1, 0, 0] - res.velocities[1, 1, 0]) - g
     dt = 1e-6
     dg_lub = -2 * D * g / (8 * St * zeta) * dt  # twice the force / m on each
@@ -122,8 +125,9 @@ def test_pair_torques_equal_and_angular_momentum_defect(zeta_over_D):
     """For one pair: T_i = T_j = R f_t, and T_i + T_j + sum x x F = -zeta f_t
     (the torque arm is R, not d/2: exact at contact, O(zeta) otherwise)."""
     scene = Scene(N=2, D=D, Co=5e-3, St=0.05)
-    st, n, t = _pair_at_gap(scene, zeta_over_D * D + 0.0015 * D * (zeta_over_D < 0),
-                            u0=(0.01, 0.05), w=(2.0, -0.5))
+    st, n, t = _pair_at_gap(
+        scene, zeta_over_D * D + 0.0015 * D * (zeta_over_D < 0), u0=(0.01, 0.05), w=(2.0, -0.5)
+    )
     eval_pair_forces(st)  # second evaluation: springs have a history
     F, T, x = st["F"], st["T"], st["x"]
     ft = F[0] @ t

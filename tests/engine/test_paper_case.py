@@ -10,7 +10,6 @@ run, see analysis.equilibrium_window) must land within that +-30 %.
 import math
 
 import numpy as np
-
 from floclab.engine import Scene, simulate
 from floclab.engine.analysis import fit_nf
 

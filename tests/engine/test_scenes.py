@@ -5,11 +5,10 @@ import math
 
 import numpy as np
 import pytest
-from pydantic import ValidationError
-
 from floclab.engine import Scene, SimulationError, simulate
 from floclab.engine.result import FORCE_COMPONENTS
 from floclab.engine.runner import InitialState
+from pydantic import ValidationError
 
 
 def test_ensemble_initial_state_has_no_bonds_and_is_seeded():
@@ -34,12 +33,25 @@ def test_phi_gives_n():
     assert s.volume_fraction == pytest.approx(0.09, rel=0.01)
 
 
-@pytest.mark.parametrize("bad, field", [
-    ({"D": 0}, "D"), ({"D": -0.1}, "D"), ({"St": -1}, "St"), ({"D": float("nan")}, "D"),
-    ({"Co": float("inf")}, "Co"), ({"N": 0}, "N"), ({"N": 5000, "D": 0.1}, "N"),
-    ({"Lx": 3.0}, "Lx"), ({"D": 1.0}, "D"), ({"W": -1}, "W"), ({"rho_s": 0}, "rho_s"),
-    ({"N": 10, "phi": 0.01}, "phi"), ({"bogus": 1}, "bogus"), ({"substeps": 2}, "substeps"),
-])
+@pytest.mark.parametrize(
+    "bad, field",
+    [
+        ({"D": 0}, "D"),
+        ({"D": -0.1}, "D"),
+        ({"St": -1}, "St"),
+        ({"D": float("nan")}, "D"),
+        ({"Co": float("inf")}, "Co"),
+        ({"N": 0}, "N"),
+        ({"N": 5000, "D": 0.1}, "N"),
+        ({"Lx": 3.0}, "Lx"),
+        ({"D": 1.0}, "D"),
+        ({"W": -1}, "W"),
+        ({"rho_s": 0}, "rho_s"),
+        ({"N": 10, "phi": 0.01}, "phi"),
+        ({"bogus": 1}, "bogus"),
+        ({"substeps": 2}, "substeps"),
+    ],
+)
 def test_impossible_scenes_are_refused_naming_the_field(bad, field):
     data = {"N": 20, **bad}
     with pytest.raises(ValidationError) as err:
@@ -94,8 +106,7 @@ def test_non_finite_input_fails_loudly():
 def test_progress_is_reported_and_stop_ends_the_run_early():
     seen = []
     s = Scene(N=30, t_end=10.0, output_interval=0.5)
-    r = simulate(s, progress=lambda f, t: seen.append((f, t)),
-                 should_stop=lambda: len(seen) >= 5)
+    r = simulate(s, progress=lambda f, t: seen.append((f, t)), should_stop=lambda: len(seen) >= 5)
     assert not r.completed
     assert len(seen) == 5 and r.n_frames <= 6
     fr = [f for f, _ in seen]

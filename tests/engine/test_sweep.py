@@ -6,14 +6,14 @@ import math
 
 import numpy as np
 import pytest
-from pydantic import ValidationError
-
 from floclab.engine.sweep import PAPER_RANGES, SweepRequest, design_points, expand
+from pydantic import ValidationError
 
 
 def test_grid_times_seeds_in_order():
-    request = SweepRequest(base={"N": 20, "t_end": 1.0}, grid={"St": [0.1, 1.0], "Co": [1e-3, 2e-3]},
-                           seeds=[3, 4])
+    request = SweepRequest(
+        base={"N": 20, "t_end": 1.0}, grid={"St": [0.1, 1.0], "Co": [1e-3, 2e-3]}, seeds=[3, 4]
+    )
     scenes = expand(request)
     assert len(scenes) == request.n_runs() == 8
     got = [(s.St, s.Co, s.seed) for s in scenes]
@@ -47,7 +47,10 @@ def test_lhs_over_paper_ranges_is_deterministic_and_stratified():
     assert sorted(np.floor(w * 20).astype(int)) == list(range(20))
     # phi is varied, so the base scene's N (none here) is derived
     assert all(s.N is None and s.phi is not None for s in first)
-    assert expand(request.model_copy(update={"lhs": request.lhs.model_copy(update={"seed": 2})})) != first
+    assert (
+        expand(request.model_copy(update={"lhs": request.lhs.model_copy(update={"seed": 2})}))
+        != first
+    )
 
 
 def test_lhs_subset_ranges_and_log_switch():

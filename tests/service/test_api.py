@@ -29,8 +29,13 @@ ASYNC = {"Prefer": "respond-async"}
 
 def make_settings(tmp_path: Path, **overrides) -> Settings:
     values = dict(
-        data_dir=tmp_path / "data", workers=0, max_particles=50, max_steps=2_000_000,
-        max_sweep_runs=8, max_upload_bytes=20_000, max_trajectory_bytes=1_000_000,
+        data_dir=tmp_path / "data",
+        workers=0,
+        max_particles=50,
+        max_steps=2_000_000,
+        max_sweep_runs=8,
+        max_upload_bytes=20_000,
+        max_trajectory_bytes=1_000_000,
     )
     values.update(overrides)
     return Settings(**values)
@@ -48,7 +53,9 @@ def client(settings):
 
 
 def submit(client, inputs=SMALL_SCENE, process="simulate", **headers):
-    r = client.post(f"/processes/{process}/execution", json={"inputs": inputs}, headers={**ASYNC, **headers})
+    r = client.post(
+        f"/processes/{process}/execution", json={"inputs": inputs}, headers={**ASYNC, **headers}
+    )
     assert r.status_code == 201, r.text
     return r.json()
 
@@ -91,9 +98,14 @@ def run_queued_job(client, settings, job_id: str) -> str:
 def test_landing_links_all_resolve(client):
     body = client.get("/").json()
     rels = {link["rel"] for link in body["links"]}
-    assert {"self", "service-desc", "service-doc", "http://www.opengis.net/def/rel/ogc/1.0/conformance",
-            "http://www.opengis.net/def/rel/ogc/1.0/processes",
-            "http://www.opengis.net/def/rel/ogc/1.0/job-list"} <= rels
+    assert {
+        "self",
+        "service-desc",
+        "service-doc",
+        "http://www.opengis.net/def/rel/ogc/1.0/conformance",
+        "http://www.opengis.net/def/rel/ogc/1.0/processes",
+        "http://www.opengis.net/def/rel/ogc/1.0/job-list",
+    } <= rels
     for link in body["links"]:
         assert client.get(link["href"]).status_code == 200, link
 
@@ -134,8 +146,11 @@ def test_unknown_process_is_404(client, unchanged):
 
 # ------------------------------------------------------------ bad requests
 def test_bad_scene_names_each_field(client, unchanged):
-    r = client.post("/processes/simulate/execution", headers=ASYNC,
-                    json={"inputs": {"D": -1, "St": "fast", "N": 10, "bogus": 1}})
+    r = client.post(
+        "/processes/simulate/execution",
+        headers=ASYNC,
+        json={"inputs": {"D": -1, "St": "fast", "N": 10, "bogus": 1}},
+    )
     body = assert_problem(r, 422)
     fields = {e["field"]: e["message"] for e in body["errors"]}
     assert set(fields) == {"inputs.D", "inputs.St", "inputs.bogus"}
@@ -145,7 +160,9 @@ def test_bad_scene_names_each_field(client, unchanged):
 
 
 def test_inconsistent_scene_gives_the_validator_sentence(client, unchanged):
-    r = client.post("/processes/simulate/execution", headers=ASYNC, json={"inputs": {"N": 10, "phi": 0.01}})
+    r = client.post(
+        "/processes/simulate/execution", headers=ASYNC, json={"inputs": {"N": 10, "phi": 0.01}}
+    )
     body = assert_problem(r, 422)
     assert body["errors"] == [
         {"field": "inputs", "message": "give exactly one of N or phi", "type": "value_error"}
@@ -154,61 +171,89 @@ def test_inconsistent_scene_gives_the_validator_sentence(client, unchanged):
 
 @pytest.mark.parametrize("payload", [b"{not json", b'{"scene": {}}', b"[]"])
 def test_malformed_bodies_are_422(client, unchanged, payload):
-    r = client.post("/processes/simulate/execution", content=payload,
-                    headers={**ASYNC, "Content-Type": "application/json"})
+    r = client.post(
+        "/processes/simulate/execution",
+        content=payload,
+        headers={**ASYNC, "Content-Type": "application/json"},
+    )
     assert assert_problem(r, 422)["errors"]
 
 
 def test_bad_predict_and_sweep_inputs(client, unchanged):
     r = client.post("/processes/predict/execution", json={"inputs": {"n_f": 2}})
     assert "give exactly one of 'physical' or 'dimensionless'" in assert_problem(r, 422)["detail"]
-    r = client.post("/processes/sweep/execution", headers=ASYNC,
-                    json={"inputs": {"base": {"N": 400, "t_end": 1}, "grid": {"D": [0.1]}}})
+    r = client.post(
+        "/processes/sweep/execution",
+        headers=ASYNC,
+        json={"inputs": {"base": {"N": 400, "t_end": 1}, "grid": {"D": [0.1]}}},
+    )
     assert "sweep point 0" in assert_problem(r, 422)["detail"]
 
 
-@pytest.mark.parametrize("options, field", [
-    ({"n_boot": 1e12}, "inputs.options.n_boot"),
-    ({"n_boot": 10_001}, "inputs.options.n_boot"),
-    ({"seed": "x"}, "inputs.options.seed"),
-    ({"seed": 0.5}, "inputs.options.seed"),
-    ({"law_id": "paper"}, "inputs.options.law_id"),
-    ({"n_boot": 10, "bogus": 1}, "inputs.options.bogus"),
-])
+@pytest.mark.parametrize(
+    "options, field",
+    [
+        ({"n_boot": 1e12}, "inputs.options.n_boot"),
+        ({"n_boot": 10_001}, "inputs.options.n_boot"),
+        ({"seed": "x"}, "inputs.options.seed"),
+        ({"seed": 0.5}, "inputs.options.seed"),
+        ({"law_id": "paper"}, "inputs.options.law_id"),
+        ({"n_boot": 10, "bogus": 1}, "inputs.options.bogus"),
+    ],
+)
 def test_fit_law_options_are_known_and_bounded(client, unchanged, options, field):
-    r = client.post("/processes/fit-law/execution", headers=ASYNC,
-                    json={"inputs": {"job_ids": ["a"], "options": options}})
+    r = client.post(
+        "/processes/fit-law/execution",
+        headers=ASYNC,
+        json={"inputs": {"job_ids": ["a"], "options": options}},
+    )
     assert [e["field"] for e in assert_problem(r, 422)["errors"]] == [field]
 
 
 def test_fit_law_accepts_bounded_options(client):
-    info = submit(client, {"job_ids": ["a"], "options": {"n_boot": 10_000, "seed": 7}}, process="fit-law")
+    info = submit(
+        client, {"job_ids": ["a"], "options": {"n_boot": 10_000, "seed": 7}}, process="fit-law"
+    )
     job = client.app.state.store.get(info["jobID"])
     assert job.inputs["options"] == {"n_boot": 10_000, "seed": 7}
 
 
-@pytest.mark.parametrize("body", [
-    b'{"inputs": {"base": {"N": 10}, "grid": {"N": [1e400]}}}',
-    b'{"inputs": {"base": {"N": 10}, "grid": {"N": [10, -1e400]}}}',
-    b'{"inputs": {"base": {"N": 10}, "grid": {"Co": [NaN]}}}',
-    b'{"inputs": {"base": {"N": 10, "t_end": 1}, "grid": {"substeps": [1e300]}}}',
-])
+@pytest.mark.parametrize(
+    "body",
+    [
+        b'{"inputs": {"base": {"N": 10}, "grid": {"N": [1e400]}}}',
+        b'{"inputs": {"base": {"N": 10}, "grid": {"N": [10, -1e400]}}}',
+        b'{"inputs": {"base": {"N": 10}, "grid": {"Co": [NaN]}}}',
+        b'{"inputs": {"base": {"N": 10, "t_end": 1}, "grid": {"substeps": [1e300]}}}',
+    ],
+)
 def test_sweep_grid_of_non_finite_or_huge_values_is_422(client, unchanged, body):
-    r = client.post("/processes/sweep/execution", content=body,
-                    headers={**ASYNC, "Content-Type": "application/json"})
+    r = client.post(
+        "/processes/sweep/execution",
+        content=body,
+        headers={**ASYNC, "Content-Type": "application/json"},
+    )
     assert assert_problem(r, 422)["errors"][0]["field"] == "inputs"
 
 
 def test_bad_query_parameters_are_422(client):
     assert_problem(client.get("/jobs?status=lost"), 422)
     assert_problem(client.get("/jobs?limit=0"), 422)
-    for query in ("offset=99999999999999999999", "offset=1000000001", "offset=-1",
-                  "limit=1001", "limit=99999999999999999999"):
+    for query in (
+        "offset=99999999999999999999",
+        "offset=1000000001",
+        "offset=-1",
+        "limit=1001",
+        "limit=99999999999999999999",
+    ):
         body = assert_problem(client.get(f"/jobs?{query}"), 422)
         assert body["errors"][0]["field"] == f"query.{query.split('=')[0]}"
     assert client.get("/jobs?offset=1000000000&limit=1000").json()["numberReturned"] == 0
     job = submit(client)["jobID"]
-    assert assert_problem(client.get(f"/jobs/{job}/events?timeout=-1"), 422)["errors"][0]["field"] == "query.timeout"
+    assert (
+        assert_problem(client.get(f"/jobs/{job}/events?timeout=-1"), 422)["errors"][0]["field"]
+        == "query.timeout"
+    )
 
 
 # ------------------------------------------------------------------ limits
@@ -217,14 +262,23 @@ def test_bad_query_parameters_are_422(client):
     [
         ("simulate", {"N": 60, "t_end": 1}, "max_particles"),
         ("simulate", {"N": 10, "t_end": 1000}, "max_steps"),
-        ("sweep", {"base": {"N": 10, "t_end": 1}, "grid": {"St": [0.1, 0.2, 0.3]}, "n_seeds": 3}, "max_sweep_runs"),
+        (
+            "sweep",
+            {"base": {"N": 10, "t_end": 1}, "grid": {"St": [0.1, 0.2, 0.3]}, "n_seeds": 3},
+            "max_sweep_runs",
+        ),
         # 2501 frames x 10 particles x 48 B = 1.2 MB of output frames > 1 MB
         ("simulate", {"N": 10, "t_end": 1, "output_interval": 0.0004}, "max_trajectory_bytes"),
-        ("sweep", {"base": {"N": 10, "t_end": 1, "output_interval": 0.0004}, "grid": {"Co": [1e-3]}},
-         "max_trajectory_bytes"),
+        (
+            "sweep",
+            {"base": {"N": 10, "t_end": 1, "output_interval": 0.0004}, "grid": {"Co": [1e-3]}},
+            "max_trajectory_bytes",
+        ),
     ],
 )
-def test_job_over_a_limit_is_413_with_the_limit(client, settings, unchanged, process, inputs, limit):
+def test_job_over_a_limit_is_413_with_the_limit(
+    client, settings, unchanged, process, inputs, limit
+):
     r = client.post(f"/processes/{process}/execution", json={"inputs": inputs}, headers=ASYNC)
     body = assert_problem(r, 413)
     assert body["limit"]["name"] == limit
@@ -238,8 +292,11 @@ def test_body_over_the_upload_limit_is_413(client, settings, unchanged):
     body = assert_problem(r, 413)
     length = len(r.request.content)
     assert length > settings.max_upload_bytes
-    assert body["limit"] == {"name": "max_upload_bytes", "value": length,
-                             "maximum": settings.max_upload_bytes}
+    assert body["limit"] == {
+        "name": "max_upload_bytes",
+        "value": length,
+        "maximum": settings.max_upload_bytes,
+    }
 
     def chunks():  # no Content-Length: counted while it streams
         yield b'{"inputs": {"N": 10, "pad": "'
@@ -247,8 +304,11 @@ def test_body_over_the_upload_limit_is_413(client, settings, unchanged):
             yield b"x" * 1000
         yield b'"}}'
 
-    r = client.post("/processes/simulate/execution", content=chunks(),
-                    headers={**ASYNC, "Content-Type": "application/json"})
+    r = client.post(
+        "/processes/simulate/execution",
+        content=chunks(),
+        headers={**ASYNC, "Content-Type": "application/json"},
+    )
     limit = assert_problem(r, 413)["limit"]
     # no Content-Length: the value is what had arrived when the limit was crossed
     assert limit["name"] == "max_upload_bytes" and limit["maximum"] == settings.max_upload_bytes
@@ -263,7 +323,11 @@ def test_async_submission_gives_201_location_and_status(client):
     info = r.json()
     assert r.headers["location"] == f"/jobs/{info['jobID']}"
     assert r.headers["preference-applied"] == "respond-async"
-    assert info["status"] == "accepted" and info["processID"] == "simulate" and info["type"] == "process"
+    assert (
+        info["status"] == "accepted"
+        and info["processID"] == "simulate"
+        and info["type"] == "process"
+    )
     assert info["progress"] == 0 and info["created"] and "started" not in info
     again = client.get(r.headers["location"]).json()
     assert again["jobID"] == info["jobID"]
@@ -289,14 +353,20 @@ def test_predict_runs_inline_without_prefer_and_queues_with_it(client):
 
 def test_idempotent_submission(client):
     first = submit(client, SMALL_SCENE, **{"Idempotency-Key": "run-1"})
-    r = client.post("/processes/simulate/execution", json={"inputs": SMALL_SCENE},
-                    headers={**ASYNC, "Idempotency-Key": "run-1"})
+    r = client.post(
+        "/processes/simulate/execution",
+        json={"inputs": SMALL_SCENE},
+        headers={**ASYNC, "Idempotency-Key": "run-1"},
+    )
     assert r.status_code == 201 and r.headers["idempotent-replayed"] == "true"
     assert r.json()["jobID"] == first["jobID"]
     assert client.get("/jobs").json()["numberMatched"] == 1
     other = {**SMALL_SCENE, "seed": 2}
-    r = client.post("/processes/simulate/execution", json={"inputs": other},
-                    headers={**ASYNC, "Idempotency-Key": "run-1"})
+    r = client.post(
+        "/processes/simulate/execution",
+        json={"inputs": other},
+        headers={**ASYNC, "Idempotency-Key": "run-1"},
+    )
     assert assert_problem(r, 409)["detail"].startswith("Idempotency-Key 'run-1' was already used")
     assert client.get("/jobs").json()["numberMatched"] == 1
 
@@ -311,8 +381,11 @@ def test_idempotency_key_of_a_sweep_run_is_not_the_clients(client, settings):
     assert client.get(f"/jobs/{mine}").json().get("parentID") is None
     # the children's own keys cannot be sent
     key = client.app.state.store.children(sweep)[0].idempotency_key
-    r = client.post("/processes/simulate/execution", json={"inputs": child0},
-                    headers={**ASYNC, "Idempotency-Key": key})
+    r = client.post(
+        "/processes/simulate/execution",
+        json={"inputs": child0},
+        headers={**ASYNC, "Idempotency-Key": key},
+    )
     assert assert_problem(r, 422)["errors"][0]["field"] == "header.idempotency-key"
     assert client.get("/jobs").json()["numberMatched"] == 4
 
@@ -339,10 +412,17 @@ def test_job_list_filters_and_pages(client):
 
 
 # -------------------------------------------------------- unknown and unready
-@pytest.mark.parametrize("method, suffix", [
-    ("GET", ""), ("DELETE", ""), ("GET", "/results"), ("GET", "/trajectory"),
-    ("GET", "/events"), ("GET", "/plots/nf.png"),
-])
+@pytest.mark.parametrize(
+    "method, suffix",
+    [
+        ("GET", ""),
+        ("DELETE", ""),
+        ("GET", "/results"),
+        ("GET", "/trajectory"),
+        ("GET", "/events"),
+        ("GET", "/plots/nf.png"),
+    ],
+)
 def test_unknown_job_is_404(client, unchanged, method, suffix):
     body = assert_problem(client.request(method, f"/jobs/no-such-job{suffix}"), 404)
     assert body["type"].endswith("/no-such-job") and "no-such-job" in body["detail"]
@@ -399,16 +479,20 @@ def test_token_guards_every_write_and_leaves_reads_open(tmp_path):
     settings = make_settings(tmp_path, api_token="s3cret")
     with TestClient(create_app(settings)) as client:
         for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic s3cret"}):
-            r = client.post("/processes/simulate/execution", json={"inputs": SMALL_SCENE},
-                            headers={**ASYNC, **headers})
+            r = client.post(
+                "/processes/simulate/execution",
+                json={"inputs": SMALL_SCENE},
+                headers={**ASYNC, **headers},
+            )
             assert_problem(r, 401)
             assert r.headers["www-authenticate"].startswith("Bearer")
         assert_problem(client.post("/processes/predict/execution", json={"inputs": PREDICT}), 401)
         assert client.get("/jobs").json()["numberMatched"] == 0
 
         good = {"Authorization": "Bearer s3cret"}
-        job = client.post("/processes/simulate/execution", json={"inputs": SMALL_SCENE},
-                          headers={**ASYNC, **good}).json()["jobID"]
+        job = client.post(
+            "/processes/simulate/execution", json={"inputs": SMALL_SCENE}, headers={**ASYNC, **good}
+        ).json()["jobID"]
         assert_problem(client.delete(f"/jobs/{job}"), 401)
         assert client.get(f"/jobs/{job}").json()["status"] == "accepted"
         assert client.delete(f"/jobs/{job}", headers=good).json()["status"] == "dismissed"

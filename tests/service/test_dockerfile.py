@@ -63,9 +63,15 @@ def test_start_command_and_healthcheck_outside_a_container(tmp_path):
     port = _free_port()
     data = tmp_path / "data"
     data.mkdir()
-    env = {**os.environ, **_env(), "FLOCLAB_DATA_DIR": str(data), "FLOCLAB_HOST": "127.0.0.1",
-           "FLOCLAB_PORT": str(port), "FLOCLAB_WORKERS": "1",
-           "NUMBA_CACHE_DIR": os.environ.get("NUMBA_CACHE_DIR", str(tmp_path / "numba"))}
+    env = {
+        **os.environ,
+        **_env(),
+        "FLOCLAB_DATA_DIR": str(data),
+        "FLOCLAB_HOST": "127.0.0.1",
+        "FLOCLAB_PORT": str(port),
+        "FLOCLAB_WORKERS": "1",
+        "NUMBA_CACHE_DIR": os.environ.get("NUMBA_CACHE_DIR", str(tmp_path / "numba")),
+    }
     env.pop("FLOCLAB_API_TOKEN", None)
     # the CMD, with the console script resolved to this interpreter's module
     cmd = [sys.executable, "-m", "floclab.service.cli"] + json.loads(_instructions("CMD")[-1])[1:]

@@ -28,12 +28,13 @@ import time
 from pathlib import Path
 
 import pytest
-
 from floclab.service.client import ApiError, Client
 
 pytestmark = pytest.mark.slow
 
-LAB_SERIES = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "strom_lab_PS2_d50.csv"
+LAB_SERIES = (
+    Path(__file__).resolve().parents[2].parent / "shared" / "data" / "strom_lab_PS2_d50.csv"
+)
 SCENE = {"N": 12, "t_end": 4.0, "seed": 1}
 #: ~10 M steps of 20 particles: runs for seconds, long enough to act on it mid-run
 SLOW_SCENE = {"N": 20, "t_end": 5.0, "substeps": 8000, "seed": 2}
@@ -56,7 +57,7 @@ class Server:
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen | None = None
 
-    def start(self, timeout: float = 90) -> "Server":
+    def start(self, timeout: float = 90) -> Server:
         env = {
             **os.environ,
             "FLOCLAB_HEARTBEAT_SECONDS": "0.5",
@@ -66,23 +67,40 @@ class Server:
             "FLOCLAB_MAX_STEPS": "20000000",
         }
         env.pop("FLOCLAB_API_TOKEN", None)
-        cmd = [sys.executable, "-m", "floclab.service.cli", "serve", "--host", "127.0.0.1",
-               "--port", str(self.port), "--workers", str(self.workers), "--data-dir", str(self.data_dir),
-               "--log-level", "warning"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "floclab.service.cli",
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(self.port),
+            "--workers",
+            str(self.workers),
+            "--data-dir",
+            str(self.data_dir),
+            "--log-level",
+            "warning",
+        ]
         with self.log.open("ab") as out:
             self.proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT, env=env)
         deadline = time.monotonic() + timeout
         with Client(self.url, timeout=5) as client:
             while True:
                 if self.proc.poll() is not None:
-                    raise RuntimeError(f"the server exited with {self.proc.returncode}:\n{self.log.read_text()}")
+                    raise RuntimeError(
+                        f"the server exited with {self.proc.returncode}:\n{self.log.read_text()}"
+                    )
                 try:
                     if client.health()["workers"]["alive"] == self.workers:
                         return self
                 except Exception:  # not listening yet
                     pass
                 if time.monotonic() > deadline:
-                    raise TimeoutError(f"the server did not come up in {timeout} s:\n{self.log.read_text()}")
+                    raise TimeoutError(
+                        f"the server did not come up in {timeout} s:\n{self.log.read_text()}"
+                    )
                 time.sleep(0.2)
 
     def stop(self, timeout: float = 30) -> None:
@@ -127,7 +145,9 @@ def wait_running_with_progress(client, job_id, timeout=FIRST_JOB_TIMEOUT):
 
 
 def worker_of(client, job_id) -> dict | None:
-    return next((w for w in client.health()["workers"]["processes"] if w.get("jobID") == job_id), None)
+    return next(
+        (w for w in client.health()["workers"]["processes"] if w.get("jobID") == job_id), None
+    )
 
 
 # --------------------------------------------------------------------------
@@ -178,7 +198,10 @@ def test_sweep_then_fit_law_then_predict_with_it(client):
     assert laws[law_id]["sourceJobID"] == fit
     assert client.law(law_id)["law"]["n_records"] == 6
 
-    predict = {"dimensionless": {"St": 0.1, "Co": 1e-3, "D": 0.1, "phi": 0.06, "rho_s": 1.0}, "n_t": 5}
+    predict = {
+        "dimensionless": {"St": 0.1, "Co": 1e-3, "D": 0.1, "phi": 0.06, "rho_s": 1.0},
+        "n_t": 5,
+    }
     paper = client.run_sync("predict", predict)
     assert paper["law"] == "paper" and len(paper["Nbar"]) == 5
     refit = client.run_sync("predict", {**predict, "law": law_id})
@@ -192,7 +215,13 @@ def test_calibrate_on_the_shared_laboratory_series(client):
         "model": "winterwerp",
         "t": [60 * float(r["Time_min"]) for r in rows],
         "D": [float(r["D50_micron"]) for r in rows],
-        "G": 35.0, "c": 0.05, "D_p": 7e-6, "rho_p": 2500.0, "n_f": 2.5, "t0": 60.0, "D0": 20.0,
+        "G": 35.0,
+        "c": 0.05,
+        "D_p": 7e-6,
+        "rho_p": 2500.0,
+        "n_f": 2.5,
+        "t0": 60.0,
+        "D0": 20.0,
     }
     job = client.submit("calibrate", inputs)["jobID"]
     info = wait_status(client, job, ["successful", "failed"])
@@ -246,12 +275,16 @@ def test_worker_killed_mid_job_the_job_runs_again_and_succeeds(client):
 def test_restart_with_jobs_queued_they_all_finish(server):
     with Client(server.url) as client:
         jobs = [client.submit("simulate", {**SCENE, "seed": 30 + i})["jobID"] for i in range(4)]
-        jobs.append(client.submit("simulate", {**SLOW_SCENE, "substeps": 2000, "seed": 40})["jobID"])
+        jobs.append(
+            client.submit("simulate", {**SLOW_SCENE, "substeps": 2000, "seed": 40})["jobID"]
+        )
     server.stop()
     server.start()
     with Client(server.url) as client:
         for job in jobs:
-            final = wait_status(client, job, ["successful", "failed", "dismissed"], timeout=FIRST_JOB_TIMEOUT)
+            final = wait_status(
+                client, job, ["successful", "failed", "dismissed"], timeout=FIRST_JOB_TIMEOUT
+            )
             assert final["status"] == "successful", final
 
 
@@ -267,8 +300,13 @@ def test_bad_inputs_over_http(client):
 def floclab(*args, url, timeout=FIRST_JOB_TIMEOUT) -> subprocess.CompletedProcess:
     env = {**os.environ, "FLOCLAB_URL": url}
     env.pop("FLOCLAB_API_TOKEN", None)
-    return subprocess.run([sys.executable, "-m", "floclab.service.cli", *args], capture_output=True, text=True,
-                          env=env, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "floclab.service.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=timeout,
+    )
 
 
 def test_cli_submit_sweep_status_against_the_server(server, tmp_path):
@@ -295,10 +333,22 @@ def test_cli_submit_sweep_status_against_the_server(server, tmp_path):
 
 
 def test_bench_api_against_the_server(server):
-    done = floclab("bench", "api", "--concurrency", "1,4", "--requests", "20", "--probes", "2", "--json",
-                   url=server.url)
+    done = floclab(
+        "bench",
+        "api",
+        "--concurrency",
+        "1,4",
+        "--requests",
+        "20",
+        "--probes",
+        "2",
+        "--json",
+        url=server.url,
+    )
     assert done.returncode == 0, done.stderr
     figures = json.loads(done.stdout)
     assert [row["clients"] for row in figures["predict"]] == [1, 4]
-    assert all(row["requests_per_s"] > 0 and row["p99_ms"] >= row["p50_ms"] for row in figures["predict"])
+    assert all(
+        row["requests_per_s"] > 0 and row["p99_ms"] >= row["p50_ms"] for row in figures["predict"]
+    )
     assert figures["queue_start"]["probes"] == 2 and figures["queue_start"]["median_ms"] >= 0

@@ -9,7 +9,6 @@ import warnings
 import h5py
 import numpy as np
 import pytest
-
 from floclab.engine.h5md import read_result, write_result
 from floclab.engine.result import FORCE_COMPONENTS, Result
 from floclab.engine.scene import Scene
@@ -89,7 +88,8 @@ def test_layout_is_h5md_1_1(tmp_path, ensemble):
         assert traj["floc_label/value"].dtype == np.int32
         np.testing.assert_array_equal(traj["position/time"][()], ensemble.t)
         np.testing.assert_array_equal(
-            traj["position/step"][()], np.arange(frames) * ensemble.scene.steps_per_sample)
+            traj["position/step"][()], np.arange(frames) * ensemble.scene.steps_per_sample
+        )
         # step and time are shared (hard links), as H5MD allows
         assert traj["velocity/step"] == traj["position/step"]
         obs = f["observables"]

@@ -7,8 +7,6 @@ import multiprocessing as mp
 import threading
 
 import pytest
-from sqlalchemy import inspect, text
-
 from floclab.service import db
 from floclab.service.queue import (
     IdempotencyConflict,
@@ -17,6 +15,7 @@ from floclab.service.queue import (
     ReservedIdempotencyKey,
     child_key,
 )
+from sqlalchemy import inspect, text
 
 
 @pytest.fixture()
@@ -235,7 +234,9 @@ def test_dismiss(store):
 def test_sweep_parent_follows_children(store):
     parent, _ = store.submit("sweep", {"grid": {"St": [0.1, 1]}})
     assert store.claim("w").id == parent.id
-    kids = store.spawn_children(parent.id, "w", [("simulate", {"St": 0.1}), ("simulate", {"St": 1})])
+    kids = store.spawn_children(
+        parent.id, "w", [("simulate", {"St": 0.1}), ("simulate", {"St": 1})]
+    )
     assert [k.parent_id for k in kids] == [parent.id] * 2
     p = store.get(parent.id)
     assert p.status == "running" and p.worker_id is None and p.lease_expires is None
@@ -261,7 +262,9 @@ def test_a_client_key_like_a_child_key_is_never_adopted_as_a_child(store):
     # a client's job whose key looks like the old "<parent>/<i>" child key
     client_job, _ = store.submit("simulate", {"St": 0.1}, idempotency_key=f"{parent.id}/0")
     assert store.claim("w").id == parent.id
-    kids = store.spawn_children(parent.id, "w", [("simulate", {"St": 0.1}), ("simulate", {"St": 1})])
+    kids = store.spawn_children(
+        parent.id, "w", [("simulate", {"St": 0.1}), ("simulate", {"St": 1})]
+    )
     assert client_job.id not in [k.id for k in kids]
     assert [k.parent_id for k in kids] == [parent.id] * 2
     assert len(store.children(parent.id)) == 2
@@ -313,8 +316,13 @@ def test_dismissed_and_released_runs_show_in_the_parent(store):
     p = store.get(parent.id)
     assert p.status == "dismissed"
     assert [r["status"] for r in p.outputs["runs"]] == ["successful", "dismissed", "dismissed"]
-    assert p.outputs["counts"] == {"accepted": 0, "running": 0, "successful": 1, "failed": 0,
-                                   "dismissed": 2}
+    assert p.outputs["counts"] == {
+        "accepted": 0,
+        "running": 0,
+        "successful": 1,
+        "failed": 0,
+        "dismissed": 2,
+    }
 
 
 def test_empty_sweep_is_successful(store):

@@ -14,14 +14,13 @@ import time
 from pathlib import Path
 
 import pytest
-from pydantic import BaseModel
-
 from floclab.engine.errors import SimulationError
 from floclab.service import db
 from floclab.service.processes import JobStopped, Process, register
 from floclab.service.queue import JobStore
 from floclab.service.settings import Settings
 from floclab.service.workers import WorkerPool
+from pydantic import BaseModel
 
 
 class SleepInputs(BaseModel):
@@ -53,14 +52,16 @@ def _sleep(inputs: dict, ctx) -> dict:
     return {"slept": seconds, "pid": os.getpid(), "attempt": attempt}
 
 
-register(Process(
-    id="test-sleep",
-    title="Sleep (tests only)",
-    description="Sleeps, reports progress, polls should_stop.",
-    version="0",
-    inputs_ref=f"{__name__}:SleepInputs",
-    execute=_sleep,
-))
+register(
+    Process(
+        id="test-sleep",
+        title="Sleep (tests only)",
+        description="Sleeps, reports progress, polls should_stop.",
+        version="0",
+        inputs_ref=f"{__name__}:SleepInputs",
+        execute=_sleep,
+    )
+)
 
 
 def wait_for(predicate, timeout: float = 30.0, what: str = "condition"):
@@ -145,7 +146,9 @@ def test_simulation_failure_ends_the_job_with_the_engine_message(service):
     job, _ = store.submit("test-sleep", {"fail": "NaN in velocities"})
     done = wait_for(lambda: finished(store, job.id), 60, "the job to fail")
     assert done.status == "failed" and done.attempts == 1  # not retried
-    assert done.message == "simulation failed: NaN in velocities at t=1.5 (step 7, particles [0, 1])"
+    assert (
+        done.message == "simulation failed: NaN in velocities at t=1.5 (step 7, particles [0, 1])"
+    )
 
 
 def test_simulate_and_sweep_processes(service, tmp_path):
@@ -176,8 +179,11 @@ def test_kill_9_mid_job_runs_it_again(service):
     pool = service()
     store = service.store
     job, _ = store.submit("test-sleep", {"seconds": 2.0, "first_seconds": 60})
-    wait_for(lambda: (store.get(job.id).progress > 0) and running_on(pool, job.id), 60,
-             "the job to be running")
+    wait_for(
+        lambda: (store.get(job.id).progress > 0) and running_on(pool, job.id),
+        60,
+        "the job to be running",
+    )
     victim = running_on(pool, job.id)["pid"]
     os.kill(victim, signal.SIGKILL)
     done = wait_for(lambda: finished(store, job.id), 60, "the re-run")
@@ -274,7 +280,8 @@ def test_workers_stop_when_the_service_is_killed(service, tmp_path):
     store = service.store
     job, _ = store.submit("test-sleep", {"seconds": 30})
     helper = mp.get_context("spawn").Process(
-        target=_run_service, args=(make_settings(tmp_path).model_dump(mode="json"),))
+        target=_run_service, args=(make_settings(tmp_path).model_dump(mode="json"),)
+    )
     helper.start()
     try:
         log = tmp_path / f"{job.id}.attempts"  # the worker writes its pid there

@@ -15,7 +15,6 @@ distributed = pytest.importorskip("distributed")
 from floclab.service import db  # noqa: E402
 from floclab.service.executors import DaskExecutor, make_executor  # noqa: E402
 from floclab.service.queue import JobStore  # noqa: E402
-
 from test_workers import finished, make_settings, wait_for  # noqa: E402  (registers test-sleep)
 
 
@@ -24,8 +23,9 @@ def dask_service(tmp_path):
     settings = make_settings(tmp_path, executor="dask", workers=2)
     db.migrate(settings.database_url)
     store = JobStore.from_settings(settings)
-    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
-                                       dashboard_address=None)
+    cluster = distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    )
     client = distributed.Client(cluster)
     executor = DaskExecutor(settings, store, client=client).start()
     yield executor, store
@@ -68,9 +68,12 @@ def test_shutdown_releases_running_dask_jobs(tmp_path):
     settings = make_settings(tmp_path, executor="dask", workers=1)
     db.migrate(settings.database_url)
     store = JobStore.from_settings(settings)
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
+    with (
+        distributed.LocalCluster(
+            n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         executor = DaskExecutor(settings, store, client=client).start()
         job, _ = executor.submit("test-sleep", {"seconds": 60})
         wait_for(lambda: store.get(job.id).status == "running", 60, "the job")

@@ -11,7 +11,6 @@ import time
 
 import numpy as np
 import pytest
-
 from floclab.engine.laws import FittedLaw, b_coefficient, n_max
 from floclab.engine.scene import Scene
 from floclab.engine.sweep import SweepRequest
@@ -84,11 +83,14 @@ def test_shutdown_releases_a_running_simulation(store, settings, tmp_path):
     outcome, job = run_next(store, settings, shutdown)
     assert outcome == "released"
     assert job.status == "accepted" and job.attempts == 0
-    assert not (tmp_path / "trajectories").exists() or not list((tmp_path / "trajectories").iterdir())
+    assert not (tmp_path / "trajectories").exists() or not list(
+        (tmp_path / "trajectories").iterdir()
+    )
 
 
-def test_a_simulation_finished_as_the_worker_shuts_down_is_completed(store, settings, tmp_path,
-                                                                      monkeypatch):
+def test_a_simulation_finished_as_the_worker_shuts_down_is_completed(
+    store, settings, tmp_path, monkeypatch
+):
     import floclab.engine as engine
 
     shutdown = threading.Event()
@@ -120,8 +122,16 @@ def test_outputs_returned_during_shutdown_are_kept_but_dismissal_wins(store, set
                 time.sleep(0.02)
         return {"done": True}
 
-    register(Process(id="test-finish", title="", description="", version="0",
-                     inputs_ref="floclab.service.processes:FitLawRequest", execute=finish_then_shutdown))
+    register(
+        Process(
+            id="test-finish",
+            title="",
+            description="",
+            version="0",
+            inputs_ref="floclab.service.processes:FitLawRequest",
+            execute=finish_then_shutdown,
+        )
+    )
     try:
         store.submit("test-finish", {})
         outcome, job = run_next(store, settings, shutdown)
@@ -161,8 +171,9 @@ def _synthetic_runs(store, n=24, seed=1):
         nm = float(n_max(rec["St"], rec["Co"], rec["D"], rec["phi"], rec["rho_s"], rec["W"]))
         nm = min(nm, 300.0)
         rec["n_f_min"] = 400 / nm * float(np.exp(rng.normal(0, 0.05)))
-        rec["b"] = float(b_coefficient(rec["St"], rec["Co"], rec["D"], rec["phi"],
-                                       rec["rho_s"], rec["W"])) * float(np.exp(rng.normal(0, 0.05)))
+        rec["b"] = float(
+            b_coefficient(rec["St"], rec["Co"], rec["D"], rec["phi"], rec["rho_s"], rec["W"])
+        ) * float(np.exp(rng.normal(0, 0.05)))
         job, _ = store.submit("simulate", {"i": i})
         store.claim("w")
         store.complete(job.id, "w", {"summary": {"record": rec}})
@@ -172,7 +183,9 @@ def _synthetic_runs(store, n=24, seed=1):
 
 def test_fit_law_stores_the_law(store, settings):
     ids = _synthetic_runs(store)
-    fit, _ = store.submit("fit-law", {"job_ids": ids, "name": "synthetic", "options": {"n_boot": 20}})
+    fit, _ = store.submit(
+        "fit-law", {"job_ids": ids, "name": "synthetic", "options": {"n_boot": 20}}
+    )
     outcome, job = run_next(store, settings)
     assert outcome == "successful", job.message
     law = store.get_law(job.outputs["law_id"])
@@ -180,9 +193,15 @@ def test_fit_law_stores_the_law(store, settings):
     fitted = FittedLaw.model_validate(law["body"])
     assert fitted.id == law["id"] and fitted.n_records == 24
     # predict with the stored law by its id
-    out = execute_inline("predict", {"dimensionless": {"St": 0.1, "Co": 1e-3, "D": 0.1,
-                                                       "phi": 0.03, "rho_s": 1.5},
-                                     "law": law["id"]}, data_dir=settings.data_dir, store=store)
+    out = execute_inline(
+        "predict",
+        {
+            "dimensionless": {"St": 0.1, "Co": 1e-3, "D": 0.1, "phi": 0.03, "rho_s": 1.5},
+            "law": law["id"],
+        },
+        data_dir=settings.data_dir,
+        store=store,
+    )
     assert out["law"] == law["id"] and out["N_max"] > 1
 
 
@@ -247,8 +266,9 @@ def test_bad_inputs_fail_the_job_with_the_reason(store, settings):
 
 
 def test_check_limits(settings):
-    small = Settings(data_dir=settings.data_dir, max_particles=50, max_steps=10_000,
-                     max_sweep_runs=4)
+    small = Settings(
+        data_dir=settings.data_dir, max_particles=50, max_steps=10_000, max_sweep_runs=4
+    )
     check_limits("simulate", Scene(N=50, t_end=1.0), small)
     with pytest.raises(LimitError) as err:
         check_limits("simulate", Scene(N=51, t_end=1.0), small)
@@ -275,25 +295,47 @@ def test_output_frames_are_limited_by_the_default_settings(settings):
     with pytest.raises(LimitError) as err:
         check_limits("simulate", huge, default)
     assert err.value.limit == "max_trajectory_bytes"
-    assert err.value.value == (huge.n_samples + 1) * 2000 * 48 and err.value.maximum == 2_000_000_000
-    sweep = SweepRequest(base={"N": 2000, "Lx": 20, "Ly": 20, "t_end": 2000},
-                         grid={"Co": [1e-3]})
+    assert (
+        err.value.value == (huge.n_samples + 1) * 2000 * 48 and err.value.maximum == 2_000_000_000
+    )
+    sweep = SweepRequest(base={"N": 2000, "Lx": 20, "Ly": 20, "t_end": 2000}, grid={"Co": [1e-3]})
     check_limits("sweep", sweep, default)  # the default sampling (0.5) is small
-    fine = SweepRequest(base={"N": 10, "t_end": 1.0, "output_interval": 0.0004}, grid={"Co": [1e-3]})
+    fine = SweepRequest(
+        base={"N": 10, "t_end": 1.0, "output_interval": 0.0004}, grid={"Co": [1e-3]}
+    )
     with pytest.raises(LimitError, match="max_trajectory_bytes"):
-        check_limits("sweep", fine, Settings(data_dir=settings.data_dir, max_trajectory_bytes=10_000))
+        check_limits(
+            "sweep", fine, Settings(data_dir=settings.data_dir, max_trajectory_bytes=10_000)
+        )
 
 
 def test_outputs_are_made_json_safe(store, settings):
     from floclab.service.processes import PROCESSES, Process, register
 
-    register(Process(id="test-numpy", title="", description="", version="0",
-                     inputs_ref="floclab.service.processes:FitLawRequest",
-                     execute=lambda inputs, ctx: {"n": np.int64(3), "x": np.arange(2) / 2,
-                                                  "bad": float("nan")}))
-    register(Process(id="test-object", title="", description="", version="0",
-                     inputs_ref="floclab.service.processes:FitLawRequest",
-                     execute=lambda inputs, ctx: {"obj": object()}))
+    register(
+        Process(
+            id="test-numpy",
+            title="",
+            description="",
+            version="0",
+            inputs_ref="floclab.service.processes:FitLawRequest",
+            execute=lambda inputs, ctx: {
+                "n": np.int64(3),
+                "x": np.arange(2) / 2,
+                "bad": float("nan"),
+            },
+        )
+    )
+    register(
+        Process(
+            id="test-object",
+            title="",
+            description="",
+            version="0",
+            inputs_ref="floclab.service.processes:FitLawRequest",
+            execute=lambda inputs, ctx: {"obj": object()},
+        )
+    )
     try:
         store.submit("test-numpy", {})
         outcome, job = run_next(store, settings)
