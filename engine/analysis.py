@@ -1,20 +1,20 @@
 """Observables of runs: the N_f(t) fit, floc size distributions, seed ensembles.
 
-SPEC section 8. All times are model time (L/U0), counts are dimensionless.
+docs/model.md §8. All times are model time (L/U0), counts are dimensionless.
 
 Equilibrium window. N_f,min is the mean of N_f over 50 <= t <= 200 for a run
-that reaches t = 200 (the SPEC's window; later frames of longer runs are not
+that reaches t = 200 (docs/model.md §8; later frames of longer runs are not
 used, so that runs of any length >= 200 give comparable numbers). A shorter
 run uses the same proportion of itself: its last three quarters,
 t_end/4 <= t <= t_end (which is 50..200 for t_end = 200). The floc size
 distribution uses the same window.
 
 Exponential fit. N_f(t) = (N_f,int - N_f,min) e^(b t) + N_f,min with
-N_f,int = N_f(0) (the initial count) and N_f,min the window mean, as the SPEC
+N_f,int = N_f(0) (the initial count) and N_f,min the window mean, as docs/model.md §8
 defines them; b is then found by bounded least squares (scipy
 least_squares, trust-region reflective, b <= 0) over every frame of the run.
 ``mode='free'`` instead fits all three (N_f,int in [N_f,min, N],
-N_f,min in [1, N], b <= 0), starting from the SPEC values. When
+N_f,min in [1, N], b <= 0), starting from the §8 values. When
 N_f,int == N_f,min nothing decays and b is reported as 0.
 """
 
@@ -28,7 +28,7 @@ from typing import Literal
 import numpy as np
 from scipy import optimize, stats
 
-#: the SPEC's equilibrium window and the run length it belongs to
+#: the equilibrium window of docs/model.md §8 and the run length it belongs to
 EQ_WINDOW = (50.0, 200.0)
 
 
@@ -78,7 +78,7 @@ class NfFit:
     N/2); window: (t0, t1) of N_f,min; rms: rms residual of the fit [flocs];
     mode: 'spec' or 'free'; unsettled: the fitted excess N_f - N_f,min at the
     start of the window [flocs] — above ~0.5 N_f had not settled and the
-    SPEC's window mean is biased high (use mode='free').
+    window mean of docs/model.md §8 is biased high (use mode='free').
     """
 
     n_particles: int

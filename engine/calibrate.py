@@ -1,6 +1,6 @@
 """Calibrate a floc-size model's free coefficients on a measured series D(t).
 
-SPEC section 10. Models and their free coefficients:
+docs/model.md §10. Models and their free coefficients:
 
 * ``winterwerp``: k_A', k_B' of Winterwerp (1998), ODE solved by
   :mod:`floclab.engine.closures`;

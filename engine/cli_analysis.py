@@ -161,7 +161,7 @@ def analyze_results(results, names=None, *, as_json=False, plot_dir=None, out=sy
 
 def cmd_analyze(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) -> int:
     try:
-        from .h5md import read_result  # written by the storage session
+        from .h5md import read_result
 
         results = [read_result(path) for path in args.runs]
         analyze_results(

@@ -1,6 +1,6 @@
 """Classical floc-size models: Winterwerp (1998) and Kuprenas et al. (2018).
 
-SPEC section 10. SI units throughout: D, D_p in m, t in s, G in 1/s, c in
+docs/model.md §10.3. SI units throughout: D, D_p in m, t in s, G in 1/s, c in
 kg/m^3, rho_p in kg/m^3, mu in Pa s (dynamic), F_y in N.
 
     dD/dt = (k_A/n_f) (D_p^(n_f-3)/rho_p) G c D^(4-n_f)                  growth

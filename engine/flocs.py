@@ -1,4 +1,4 @@
-"""Floc labelling (SPEC section 6): connected components of the "gap < lambda/2" graph.
+"""Floc labelling (docs/model.md §6): connected components of the "gap < lambda/2" graph.
 
 Two particles are in the same floc when their surface gap (minimum image) is
 below lambda/2 = D/40. Components are found by union-find with path halving.

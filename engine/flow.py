@@ -1,4 +1,4 @@
-"""The steady Taylor-Green cellular flow (SPEC section 2).
+"""The steady Taylor-Green cellular flow (docs/model.md §2).
 
     u_f(x, y) =  (1/pi) sin(pi x) cos(pi y)
     v_f(x, y) = -(1/pi) cos(pi x) sin(pi y)

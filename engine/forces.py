@@ -1,13 +1,13 @@
-"""Pair force laws (SPEC section 5) as tiny pure functions of the pair geometry.
+"""Pair force laws (docs/model.md §5) as tiny pure functions of the pair geometry.
 
 Each function returns a scalar along the pair's unit vectors: n points from
 particle i to particle j, t = (-n_y, n_x). The pair kernel in integrate.py
 composes them and applies force F on i and -F on j; the torque of a
 tangential force f t on either particle is R f (both get the same sign, see
-SPEC section 5: R n x F_t on i and (-R n) x (-F_t) on j).
+docs/model.md §4: R n x F_t on i and (-R n) x (-F_t) on j).
 
 Conventions: gn = (u_i - u_j) . n (> 0 approaching), gt = (u_i - u_j) . t,
-wt = R (omega_i + omega_j), gct = gt + wt the contact-point slip (SPEC 4).
+wt = R (omega_i + omega_j), gct = gt + wt the contact-point slip (docs/model.md §4).
 
 These functions hold no state and allocate nothing; they are inlined into
 the hot loop.
@@ -85,7 +85,7 @@ def cohesion(zeta, lam, Co):
     return 4.0 * Co * s * (1.0 - s)
 
 
-# Cohesion in contact. SPEC 5 lists cohesion for zeta_min < zeta <= lambda
+# Cohesion in contact (docs/model.md §5.6). The paper lists cohesion for zeta_min < zeta <= lambda
 # only. Taken literally, the attraction (0.116 Co at zeta_min) vanishes the
 # moment a contact starts while the Hertz force starts from zero: a pair that
 # cohesion has pulled together then sits on a force discontinuity (pulled in

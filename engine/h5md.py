@@ -31,7 +31,7 @@ Choices and why:
 * **The particle group is called "trajectory"**, the name MDAnalysis's own
   writer uses, so ``MDAnalysis.Universe(path, format="H5MD",
   convert_units=False)`` works without a topology file. All quantities are
-  dimensionless (SPEC units), so there are no H5MD unit attributes and
+  dimensionless (docs/model.md §1.1), so there are no H5MD unit attributes and
   MDAnalysis must be told ``convert_units=False``.
 * **Box edges are time-dependent** (one row per frame, all equal) because
   MDAnalysis reads ``box/edges/value[frame]``. The ``step`` and ``time``

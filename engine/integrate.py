@@ -1,6 +1,6 @@
 """The time stepper: Strang splitting with exact drag and exact normal lubrication.
 
-Equations (SPEC section 3), per particle i of mass m and inertia I:
+Equations (docs/model.md §3), per particle i of mass m and inertia I:
 
     du/dt = -(u - u_f(x) - W e_g) / St + F_pair / m,    dx/dt = u
     d omega/dt = T_pair / I
@@ -227,8 +227,8 @@ def pair_forces(
                         spring[k] = spr
                         ft += ftc
                 # Cohesion is held at its zeta_min value in contact (a
-                # deliberate extension of SPEC 5, see the note at the end of forces.py);
-                # lubrication acts for zeta > zeta_min only, as in the SPEC.
+                # deliberate extension of the paper, docs/model.md §5.6);
+                # lubrication acts for zeta > zeta_min only (docs/model.md §5.1).
                 if do_coh:
                     fn += coh_contact
             else:
@@ -289,7 +289,7 @@ def drag(u, uf, W, E):
 
 @njit(inline="always", cache=True)
 def fluid_velocity(x, uf, sin_pi, cos_pi):
-    """u_f at every particle (SPEC 2), from sin and cos of pi times each coordinate.
+    """u_f at every particle (docs/model.md §2), from sin and cos of pi times each coordinate.
 
     The sines and cosines are computed in one flat, branch-free loop over
     all 2N coordinates (scratch arrays sin_pi, cos_pi of length 2N), which

@@ -1,6 +1,6 @@
 """The fitted flocculation law of Zhao et al. (2020), its refits, and predictions.
 
-SPEC section 9. Mean number of particles per floc (dimensionless time t):
+docs/model.md §9. Mean number of particles per floc (dimensionless time t):
 
     Nbar(t) = 1 / ((1/N_int - 1/N_max) e^(b t) + 1/N_max)
     N_max   = a1 A  St^e1 Co^e2 D^e3 phi^e4 rho_s^e5 (W+1)^e6     (capped at N)
@@ -522,7 +522,7 @@ class PhysicalInputs(BaseModel):
 
 
 class DimensionlessInputs(BaseModel):
-    """The model's inputs directly (SPEC section 1)."""
+    """The model's inputs directly (docs/model.md §1.2)."""
 
     model_config = ConfigDict(extra="forbid")
 

@@ -1,4 +1,4 @@
-"""Initial states of the two standard scenes (SPEC section 7)."""
+"""Initial states of the two standard scenes (docs/model.md §7)."""
 
 from __future__ import annotations
 

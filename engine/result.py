@@ -1,7 +1,7 @@
 """The output of one run: arrays sampled on a regular time grid.
 
 Shapes use F = number of frames (t = 0 included) and N = number of particles.
-All quantities are dimensionless (SPEC.md units).
+All quantities are dimensionless (docs/model.md §1.1).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Scene: every parameter of one cellular-flow run, validated, with derived constants.
 
-Everything is dimensionless (SPEC.md): lengths by the vortex size L, velocities
+Everything is dimensionless (docs/model.md §1.1): lengths by the vortex size L, velocities
 by U0, time by L/U0, masses by rho_f L^3, forces by rho_f U0^2 L^2.
 
 A :class:`Scene` is the single input of :func:`floclab.engine.simulate`. It is a
@@ -8,7 +8,7 @@ frozen pydantic model, so the same JSON gives the same scene and the same run.
 Impossible input is refused here, before any work, with the field and the
 reason in the message (pydantic's ValidationError lists ``loc`` and ``msg``).
 
-Decisions the SPEC leaves open are made and documented here:
+Decisions the paper leaves open (docs/model.md §12) are made here:
 
 * ``T_c`` (contact duration) defaults to 0.04 D (4e-3 for the paper's
   D = 0.1) and ``dt = T_c / substeps`` with ``substeps = 10``. Why scale with
@@ -41,7 +41,7 @@ A_RAY = 0.716
 B_RAY = 0.830
 C_RAY = 0.744
 
-# Ranges as fractions of D (SPEC section 1).
+# Ranges as fractions of D (docs/model.md §1.4).
 ZETA_MIN_OVER_D = 0.0015
 LUB_RANGE_OVER_D = 0.1  # h
 COH_RANGE_OVER_D = 0.05  # lambda = h / 2
@@ -72,7 +72,7 @@ class Scene(BaseModel):
 
     Give either ``N`` or ``phi`` (pseudo volume fraction
     phi = pi N D^2 / (6 Lx Ly)); the other is derived. ``kind='binary'`` is the
-    two-particle validation scene of SPEC section 7 (N is then 2 and the
+    two-particle validation scene of docs/model.md §7.2 (N is then 2 and the
     particles start at the stagnation point (1, 1) with gap lambda / 2).
     """
 

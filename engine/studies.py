@@ -1,7 +1,7 @@
 """Numerical studies of the engine (run from `floclab study ...`).
 
-contact_time_study: the SPEC asks for the default contact duration T_c to be
-chosen from the convergence of the observables. T_c is a model parameter
+contact_time_study: the default contact duration T_c is chosen from the
+convergence of the observables (docs/model.md §11.2). T_c is a model parameter
 (the collision is resolved with dt = T_c / 10 in every case), so the study
 varies T_c / D over a factor 8 on the paper's case (N = 50, D = 0.1,
 St = 0.1, Co = 5e-4) and reports N_f,min and b (means and standard errors

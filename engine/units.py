@@ -1,6 +1,6 @@
 """Physical units <-> the dimensionless inputs of the cellular-flow model.
 
-SPEC section 9 ("Physical units"). For a turbulent flow of shear rate G the
+docs/model.md §10.2 ("Physical units"). For a turbulent flow of shear rate G the
 vortex size L is the Kolmogorov length and U0 a quarter of the Kolmogorov
 velocity:
 
@@ -8,7 +8,7 @@ velocity:
     U0 = G eta / 4                               [m/s]
     T  = L / U0 = 4 / G                          [s]   (t = t_phys / T)
 
-and the dimensionless inputs follow from their definitions (SPEC section 1):
+and the dimensionless inputs follow from their definitions (docs/model.md §1.2):
 
     D     = D_p / L
     rho_s = rho_p / rho_f
@@ -55,7 +55,7 @@ import numpy as np
 
 #: standard gravity [m/s^2]
 GRAVITY = 9.80665
-#: cohesion range and minimum separation as fractions of D_p (SPEC sections 1, 5)
+#: cohesion range and minimum separation as fractions of D_p (docs/model.md §1.4, §5.6)
 LAMBDA_OVER_DP = 0.05
 ZETA0_OVER_DP = 0.00025
 #: Co = A_H / (CO_FACTOR D_p rho_f U0^2 L^2); 16 * 0.05 * 0.00025 = 2e-4

@@ -13,7 +13,7 @@ T = np.arange(0.0, 200.0 + 1e-9, 0.5)
 @pytest.mark.parametrize("seed", range(5))
 def test_spec_fit_recovers_known_parameters(seed, helpers):
     rng = np.random.default_rng(seed)
-    # b = -0.1: N_f has settled by t = 50, so the SPEC's window mean is unbiased
+    # b = -0.1: N_f has settled by t = 50, so the window mean of docs/model.md §8 is unbiased
     n, n_min, b = 200, 40.0, -0.1
     y = helpers.synthetic_nf(T, n, n_min, b, 2.0, rng, n)
     fit = analysis.fit_nf(T, y, n)

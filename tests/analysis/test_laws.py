@@ -1,4 +1,4 @@
-"""The paper's law (SPEC section 9), its JSON form, refits and predictions."""
+"""The paper's law (docs/model.md §9), its JSON form, refits and predictions."""
 
 import json
 import math

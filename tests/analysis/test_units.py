@@ -1,4 +1,4 @@
-"""Physical <-> dimensionless conversion (SPEC section 9)."""
+"""Physical <-> dimensionless conversion (docs/model.md §10.2)."""
 
 import math
 

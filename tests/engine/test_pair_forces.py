@@ -1,4 +1,4 @@
-"""Lubrication and cohesion equal SPEC's formulas; pair forces conserve momentum."""
+"""Lubrication and cohesion equal the formulas of docs/model.md §5; pair forces conserve momentum."""
 
 import math
 

@@ -2,7 +2,7 @@
 
 Zhao et al. (2020) fit N_max and b over 300 runs with a deviation of about
 +-30 %. For N = 50, D = 0.1, St = 0.1, Co = 5e-4, rho_s = 1, W = 0 their law
-(SPEC section 9, a1 = a2 = 1) gives N_max = 6.36 (N_f,min = 7.9) and
+(docs/model.md §9, a1 = a2 = 1) gives N_max = 6.36 (N_f,min = 7.9) and
 b = -0.1025. Three seeds of t_end = 100 (equilibrium window of the shorter
 run, see analysis.equilibrium_window) must land within that +-30 %.
 """
