@@ -20,6 +20,7 @@ from . import __version__, db, problems
 from .api import jobs, landing, laws, processes
 from .api.body_limit import BodySizeLimit, BodyTooLarge, too_large
 from .auth import guard_writes
+from .report import router as report_router
 from .executors import make_executor
 from .queue import IdempotencyConflict, JobNotFound, JobStore, ReservedIdempotencyKey
 from .settings import Settings, get_settings
@@ -94,4 +95,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
     for module in (landing, processes, jobs, laws):
         app.include_router(module.router)
+    app.include_router(report_router)
     return app

@@ -47,6 +47,7 @@ def landing() -> LandingPage:
             Link(href="/jobs", rel=REL_JOB_LIST, type=JSON, title="jobs"),
             Link(href="/laws", rel="laws", type=JSON, title="flocculation laws"),
             Link(href="/health", rel="health", type=JSON, title="health"),
+            Link(href="/report", rel="alternate", type="text/html", title="the report (HTML)"),
         ],
     )
 

@@ -1,0 +1,155 @@
+"""Routes of the report: the job index, one page per job, and their figures.
+
+Routes are thin: they read the store, hand plain dicts to a template and
+never compute more than the page shows. Figures are separate requests
+(``<img src=...>``), drawn by :mod:`.figures` and cached as files once the
+job is finished (a running sweep's figures are redrawn on each request,
+since its children are still arriving).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import HTMLResponse, Response
+from fastapi.templating import Jinja2Templates
+
+from .. import problems, storage
+from ..api.deps import JobDep, SettingsDep, StoreDep
+from ..queue import JobRecord, JobStore
+from . import data, figures
+
+TEMPLATES = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
+TEMPLATES.env.filters["num"] = lambda x, digits=3: (
+    "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{digits}g}"
+)
+TEMPLATES.env.filters["pretty"] = lambda x: json.dumps(x, indent=2, sort_keys=True, default=str)
+
+router = APIRouter(prefix="/report", tags=["report"])
+
+HTML = {"content": {"text/html": {}}, "description": "an HTML page"}
+PNG = {"content": {"image/png": {}}, "description": "a PNG figure"}
+
+
+def _page(request: Request, template: str, **context: Any) -> HTMLResponse:
+    return TEMPLATES.TemplateResponse(request, template, context)
+
+
+@router.get("", response_class=HTMLResponse, summary="Report: the job index", responses={200: HTML})
+def index(
+    request: Request,
+    store: StoreDep,
+    status: Annotated[str | None, Query(description="only jobs in this state")] = None,
+    process: Annotated[str | None, Query(description="only jobs of this process")] = None,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
+) -> HTMLResponse:
+    jobs, total = store.list(status=status, process=process, limit=limit, offset=offset)
+    query = {k: v for k, v in (("status", status), ("process", process)) if v}
+
+    def page_link(new_offset: int) -> str:
+        args = {**query, "limit": limit, "offset": new_offset}
+        return "/report?" + "&".join(f"{k}={v}" for k, v in args.items())
+
+    return _page(
+        request,
+        "index.html",
+        jobs=jobs,
+        total=total,
+        counts=store.counts(),
+        previous=page_link(max(0, offset - limit)) if offset > 0 else None,
+        next=page_link(offset + limit) if offset + limit < total else None,
+        offset=offset,
+    )
+
+
+@router.get(
+    "/jobs/{job_id}",
+    response_class=HTMLResponse,
+    summary="Report: one job (a run, a sweep, a law fit)",
+    responses={200: HTML},
+)
+def job_page(request: Request, job: JobDep, store: StoreDep, settings: SettingsDep):
+    parent = store.get(job.parent_id) if job.parent_id else None
+    common = {"job": job, "parent": parent}
+    if job.process == "simulate":
+        return _page(request, "run.html", **common, run=data.run_view(job))
+    if job.process == "sweep":
+        return _page(request, "sweep.html", **common, sweep=data.sweep_view(store, job))
+    if job.process == "fit-law" and job.status == "successful":
+        return _page(request, "law.html", **common, law=data.law_view(job))
+    return _page(request, "job.html", **common)
+
+
+def _binary(job: JobRecord, store: JobStore, data_dir: Path) -> bytes:
+    return data.binary_figure(job, data_dir)
+
+
+def _equilibrium(job: JobRecord, store: JobStore, data_dir: Path) -> bytes:
+    points = data.sweep_view(store, job)["points"]
+    if not points:
+        raise problems.not_found("this sweep has no finished runs to plot yet")
+    return figures.equilibrium_maps(points)
+
+
+def _deviation(job: JobRecord, store: JobStore, data_dir: Path) -> bytes:
+    return data.deviation_figure(store, job)
+
+
+def _exponents(job: JobRecord, store: JobStore, data_dir: Path) -> bytes:
+    return figures.exponents(data.compared_laws(store, job))
+
+
+def _calibration(job: JobRecord, store: JobStore, data_dir: Path) -> bytes:
+    return figures.calibrations(data.calibrated_laws(store, job))
+
+
+#: figure name -> (processes it belongs to, drawing function)
+FIGURES: dict[str, tuple[tuple[str, ...], Callable[[JobRecord, JobStore, Path], bytes]]] = {
+    "binary": (("simulate",), _binary),
+    "equilibrium": (("sweep",), _equilibrium),
+    "deviation": (("sweep",), _deviation),
+    "exponents": (("sweep", "fit-law"), _exponents),
+    "calibration": (("sweep", "fit-law"), _calibration),
+}
+
+
+@router.get(
+    "/jobs/{job_id}/figures/{name}.png",
+    response_class=Response,
+    summary="Report: a figure of a job's page",
+    responses={200: PNG},
+)
+def figure(job: JobDep, name: str, store: StoreDep, settings: SettingsDep) -> Response:
+    entry = FIGURES.get(name)
+    if entry is None or job.process not in entry[0]:
+        names = sorted(n for n, (kinds, _) in FIGURES.items() if job.process in kinds)
+        raise problems.not_found(
+            f"a {job.process} job has no figure {name!r}; its figures: {', '.join(names) or 'none'}"
+        )
+    folder = storage.plots_dir(settings.data_dir, job.id)
+    cached = folder / f"report-{name}.png"
+    if job.terminal and cached.is_file():
+        return Response(cached.read_bytes(), media_type="image/png")
+    png = entry[1](job, store, Path(settings.data_dir))
+    if job.terminal:
+        _write_atomic(cached, png)
+    return Response(png, media_type="image/png")
+
+
+def _write_atomic(path: Path, payload: bytes) -> None:
+    """Write ``payload`` under a temporary name and rename: readers see all or nothing."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)

@@ -1,0 +1,154 @@
+"""The HTML report in a real headless browser, against a real server with real workers.
+
+A ``floclab serve`` subprocess on a free loopback port runs a small
+simulation, a two-particle run, a small sweep and a law fit on it; then
+Debian's Chromium (driven through chromedriver by Selenium) opens every
+report page and the test asserts what a reader would notice: the page
+loads without console errors, every image renders (``naturalWidth > 0``),
+and every link on the page answers 200. ``.ci/run`` installs chromium and
+chromium-driver when they are missing, so their absence is a failure here,
+not a skip.
+"""
+
+from __future__ import annotations
+
+import shutil
+from urllib.parse import urljoin, urlparse
+
+import httpx
+import pytest
+from floclab.service.client import Client
+from test_e2e import FIRST_JOB_TIMEOUT, JOB_TIMEOUT, Server
+
+pytestmark = pytest.mark.slow
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMEDRIVER = "/usr/bin/chromedriver"
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("report")
+    srv = Server(tmp / "data", tmp / "server.log").start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="module")
+def jobs(server):
+    """Finished jobs of each kind the report draws: run, two-particle run, sweep, law fit."""
+    with Client(server.url, timeout=30) as client:
+        run = client.submit("simulate", {"N": 16, "t_end": 12.0, "seed": 3})
+        binary = client.submit("simulate", {"kind": "binary", "Co": 5e-3, "t_end": 2.0})
+        sweep = client.submit(
+            "sweep",
+            {"base": {"N": 12, "t_end": 8.0}, "grid": {"Co": [5e-4, 3e-3]}, "n_seeds": 2},
+        )
+        for job, timeout in ((run, FIRST_JOB_TIMEOUT), (binary, JOB_TIMEOUT), (sweep, JOB_TIMEOUT)):
+            assert client.wait(job["jobID"], timeout=timeout)["status"] == "successful"
+        fit = client.submit("fit-law", {"job_ids": [sweep["jobID"]], "options": {"n_boot": 20}})
+        assert client.wait(fit["jobID"], timeout=JOB_TIMEOUT)["status"] == "successful"
+    return {
+        "run": run["jobID"],
+        "binary": binary["jobID"],
+        "sweep": sweep["jobID"],
+        "fit": fit["jobID"],
+    }
+
+
+@pytest.fixture(scope="module")
+def browser():
+    assert shutil.which(CHROMIUM) and shutil.which(CHROMEDRIVER), (
+        "the report tests need Debian's chromium and chromium-driver (.ci/run installs them)"
+    )
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for flag in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+    ):
+        options.add_argument(flag)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    driver.set_page_load_timeout(60)
+    yield driver
+    driver.quit()
+
+
+def _check_page(browser, base: str, path: str) -> dict:
+    """Open ``path``; assert no console error, every image rendered, every link 200."""
+    browser.get(base + path)
+    browser.execute_script("return document.readyState")  # wait for the load event
+    errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+    assert not errors, f"{path}: console errors {errors}"
+    images = browser.execute_script(
+        "return Array.from(document.images).map(i => [i.src, i.complete, i.naturalWidth])"
+    )
+    for src, complete, width in images:
+        assert complete and width > 0, f"{path}: image {src} did not render"
+    links = browser.execute_script(
+        "return Array.from(document.querySelectorAll('a[href]')).map(a => a.href)"
+    )
+    with httpx.Client(timeout=60) as http:
+        for href in links:
+            url = urljoin(base + path, href)
+            assert urlparse(url).hostname == "127.0.0.1", f"{path}: link off the server {url}"
+            status = http.get(url).status_code
+            assert status == 200, f"{path}: link {url} answered {status}"
+    title = browser.title
+    return {"images": len(images), "links": len(links), "title": title, "html": browser.page_source}
+
+
+def test_job_index_lists_every_job_with_status(server, jobs, browser):
+    page = _check_page(browser, server.url, "/report")
+    for job_id in jobs.values():
+        assert job_id[:8] in page["html"]
+    assert "successful" in page["html"]
+
+
+def test_run_page_shows_fit_and_size_distribution(server, jobs, browser):
+    page = _check_page(browser, server.url, f"/report/jobs/{jobs['run']}")
+    assert page["images"] == 2  # N_f(t) with its fit, the size distribution
+    assert "N_f,min" in page["html"]
+
+
+def test_binary_run_page_shows_gap_and_forces(server, jobs, browser):
+    page = _check_page(browser, server.url, f"/report/jobs/{jobs['binary']}")
+    assert "Gap and forces" in page["html"]
+    assert page["images"] >= 1
+
+
+def test_sweep_page_has_figures_table_and_law(server, jobs, browser):
+    page = _check_page(browser, server.url, f"/report/jobs/{jobs['sweep']}")
+    # Fig. 4 maps, law deviation, exponents, calibration
+    assert page["images"] == 4
+    assert jobs["fit"][:8] in page["html"]  # the refit of this sweep is linked
+    assert page["html"].count("<tr>") >= 3  # header + the two parameter sets
+
+
+def test_law_page_shows_exponents_beside_the_paper(server, jobs, browser):
+    page = _check_page(browser, server.url, f"/report/jobs/{jobs['fit']}")
+    assert "Exponents beside the paper" in page["html"]
+    assert page["images"] == 2
+
+
+def test_landing_page_links_the_report(server):
+    with Client(server.url) as client:
+        links = client.get("/")["links"]
+    assert any(link["href"] == "/report" and link["type"] == "text/html" for link in links)
+
+
+def test_unknown_figure_is_a_404_naming_the_figures(server, jobs):
+    response = httpx.get(f"{server.url}/report/jobs/{jobs['run']}/figures/nope.png")
+    assert response.status_code == 404
+    assert "binary" in response.json()["detail"]
