@@ -24,19 +24,28 @@ from .report import router as report_router
 from .executors import make_executor
 from .queue import IdempotencyConflict, JobNotFound, JobStore, ReservedIdempotencyKey
 from .settings import Settings, get_settings
+from .watch import JobWatcher
 
 
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     settings: Settings = app.state.settings
-    db.migrate(settings.database_url)
-    store = JobStore.from_settings(settings)
-    _ensure_paper_law(store)
-    executor = make_executor(settings, store).start()
-    app.state.store, app.state.executor = store, executor
+    if app.state.run_jobs:
+        db.migrate(settings.database_url)
+        store = JobStore.from_settings(settings)
+        ensure_paper_law(store)
+        executor = make_executor(settings, store).start()
+    else:
+        from .webworkers import SupervisedExecutor
+
+        store = JobStore.from_settings(settings)
+        executor = SupervisedExecutor(settings, store).start()
+    watcher = JobWatcher(store)
+    app.state.store, app.state.executor, app.state.watcher = store, executor, watcher
     try:
         yield
     finally:
+        watcher.close()
         executor.shutdown()
         store.close()
 
@@ -45,7 +54,7 @@ async def lifespan(app: FastAPI):
 PAPER_LAW_ID = "paper"
 
 
-def _ensure_paper_law(store: JobStore) -> None:
+def ensure_paper_law(store: JobStore) -> None:
     """The paper's law is always in /laws (inserted at the first start)."""
     from floclab.engine.laws import paper_law
 
@@ -53,8 +62,12 @@ def _ensure_paper_law(store: JobStore) -> None:
     store.ensure_law(PAPER_LAW_ID, "Zhao et al. (2020), eqs. 3.2-3.5", law.model_dump(mode="json"))
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """A new application for ``settings`` (default: from FLOCLAB_* variables)."""
+def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> FastAPI:
+    """A new application for ``settings`` (default: from FLOCLAB_* variables).
+
+    ``run_jobs=False``: an API process of a multi-process service, whose
+    jobs (and migrations) another process looks after.
+    """
     settings = settings or get_settings()
     app = FastAPI(
         title="floclab",
@@ -65,8 +78,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         dependencies=[Depends(guard_writes)],
     )
     app.state.settings = settings
+    app.state.run_jobs = run_jobs
     app.state.store = None
     app.state.executor = None
+    app.state.watcher = None
 
     problems.install(app)
 

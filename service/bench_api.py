@@ -1,174 +1,536 @@
-"""``floclab bench api``: throughput and latency of a running service.
+"""``floclab bench api``: server CPU per request, throughput and latency of the service.
 
-Two figures, measured from outside over HTTP:
+Measured from outside over HTTP, with a compiled load generator (``wrk``;
+the Python clients of earlier versions saturated a core before the server
+did, so they measured themselves):
 
-* ``predict`` executed synchronously (the paper's law for the Strom
-  laboratory case) by 1, 10 and 50 concurrent clients: requests per second
-  and p50/p99 latency. Each level sends ``--requests`` requests after a short
-  warm-up; every answer must be 200.
-* queue start time: a tiny simulate job (the two-particle scene, t_end 0.05)
-  is submitted with ``Prefer: respond-async`` while the workers are idle,
-  and the time from its ``created`` to its ``started`` stamp (both set by
-  the service) is recorded, ``--probes`` times. The client-side time until
-  the first poll that sees it running is reported too.
+* scenarios: ``predict`` executed synchronously (the paper's law, the
+  Strom laboratory case), ``submit`` (a tiny simulate job queued with
+  ``Prefer: respond-async``), ``status`` (``GET /jobs/{id}``), ``list``
+  (``GET /jobs?limit=10``), ``list-status`` (``?status=failed&limit=10``) and
+  ``list-parent`` (``?parent=`` of a 1 500-run sweep, ``limit=10``);
+* each at 1, 10 and 50 concurrent connections for ``--duration`` seconds,
+  ``--repeat`` times (medians are printed);
+* twice: on a fresh database, then with ``--history`` jobs (default
+  100 000) bulk-inserted into it.
 
-    floclab bench api --url http://127.0.0.1:8000 [--json]
+Each row gives requests/s, p50 and p99 latency (wrk's), the **server CPU
+per request** (user + system time of the server's process tree, read from
+``/proc`` before and after; less sensitive to other load on the machine
+than req/s), the load generator's own CPU per request, and how many cores
+the rest of the machine kept busy meanwhile (``other``), so a loaded
+machine shows.
+
+By default the benchmark starts its own server (``floclab serve --workers
+0`` on a free loopback port with a temporary data folder, default log
+level): submitted jobs stay queued, so the server's CPU is the API's
+alone. ``--web-workers N`` passes that option on. Against a running service
+give ``--url``, ``--server-pid`` (for the CPU figures) and
+``--database-url`` (for the history phase; otherwise it is skipped).
+
+    floclab bench api [--duration 3] [--repeat 3] [--history 100000] [--json]
+
+wrk is Debian's package (``apt-get install -y wrk``); without it the
+benchmark says so and stops.
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
 import datetime as dt
 import json
+import os
+import re
+import shutil
+import socket
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import httpx
 
-from .client import Client, default_token, default_url
-
 PREDICT = {"physical": {"G": 35.0, "D_p": 7e-6, "c": 0.05, "rho_p": 2500.0}, "n_f": 2.5, "n_t": 101}
 PROBE_SCENE = {"kind": "binary", "t_end": 0.05}
+#: runs of the sweep whose children ``list-parent`` pages through
+SWEEP_RUNS = 1500
+INSTALL_HINT = (
+    "floclab bench api needs the 'wrk' load generator (a compiled HTTP benchmark tool):\n"
+    "  Debian/Ubuntu:  apt-get install -y wrk\n"
+    "  macOS:          brew install wrk\n"
+    "then run the benchmark again."
+)
+CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--url", help="a running service (default: start one for the benchmark)")
+    parser.add_argument("--server-pid", type=int, help="pid of the running service (CPU figures)")
     parser.add_argument(
-        "--url", default=default_url(), help="service URL (default $FLOCLAB_URL or %(default)s)"
+        "--database-url", help="database of the running service (for the history phase)"
     )
     parser.add_argument("--concurrency", default="1,10,50", help="comma-separated client counts")
+    parser.add_argument("--duration", type=int, default=3, help="seconds per measurement")
+    parser.add_argument("--repeat", type=int, default=3, help="measurements per row (median)")
     parser.add_argument(
-        "--requests", type=int, default=400, help="predict requests per concurrency level"
+        "--history", type=int, default=100_000, help="jobs stored for the second phase (0: skip)"
     )
     parser.add_argument(
-        "--probes", type=int, default=5, help="queued jobs timed from submission to start"
+        "--scenarios",
+        default="predict,status,list,list-status,list-parent,submit",
+        help="comma-separated subset of the scenarios",
+    )
+    parser.add_argument(
+        "--web-workers", type=int, default=None, help="API processes of the started server"
     )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
-def _percentile(values: list[float], q: float) -> float:
-    ordered = sorted(values)
-    index = min(len(ordered) - 1, max(0, int(round(q / 100 * (len(ordered) - 1)))))
-    return ordered[index]
-
-
-async def _predict_level(url: str, headers: dict, clients: int, total: int) -> dict:
-    latencies: list[float] = []
-    remaining = total
-    body = {"inputs": PREDICT}
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(base_url=url, headers=headers, limits=limits, timeout=60) as http:
-
-        async def one() -> float:
-            start = time.perf_counter()
-            response = await http.post("/processes/predict/execution", json=body)
-            if response.status_code != 200:
-                raise RuntimeError(
-                    f"predict answered {response.status_code}: {response.text[:300]}"
-                )
-            return time.perf_counter() - start
-
-        async def client() -> None:
-            nonlocal remaining
-            while remaining > 0:
-                remaining -= 1
-                latencies.append(await one())
-
-        await asyncio.gather(*(one() for _ in range(min(clients, 10))))  # warm connections
-        start = time.perf_counter()
-        await asyncio.gather(*(client() for _ in range(clients)))
-        wall = time.perf_counter() - start
-    return {
-        "clients": clients,
-        "requests": len(latencies),
-        "requests_per_s": len(latencies) / wall,
-        "p50_ms": 1000 * _percentile(latencies, 50),
-        "p99_ms": 1000 * _percentile(latencies, 99),
-    }
-
-
-def _stamp(text: str) -> dt.datetime:
-    return dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
-
-
-def _probe(client: Client, timeout: float = 300) -> dict:
-    """Submit one tiny job to idle workers; seconds from created to started."""
-    t0 = time.perf_counter()
-    job = client.submit("simulate", PROBE_SCENE)
-    deadline = time.monotonic() + timeout
-    while True:
-        info = client.job(job["jobID"])
-        if info["status"] != "accepted":
-            break
-        if time.monotonic() > deadline:
-            raise TimeoutError(
-                f"job {job['jobID']} not started after {timeout} s (no idle worker?)"
-            )
-        time.sleep(0.005)
-    seen = time.perf_counter() - t0
-    client.wait(job["jobID"], timeout=timeout, poll=0.05)
-    return {
-        "server_s": (_stamp(info["started"]) - _stamp(info["created"])).total_seconds(),
-        "client_s": seen,
-    }
-
-
-def _wait_idle(client: Client, timeout: float = 300) -> None:
-    deadline = time.monotonic() + timeout
-    while (
-        client.jobs(status="running", limit=1)["numberMatched"]
-        or client.jobs(status="accepted", limit=1)["numberMatched"]
-    ):
-        if time.monotonic() > deadline:
-            raise TimeoutError(
-                "the service's queue did not drain; the start-time probe needs idle workers"
-            )
-        time.sleep(0.2)
-
-
-def run(url: str, levels: list[int], requests: int, probes: int) -> dict:
-    token = default_token()
-    headers = {"Authorization": f"Bearer {token}"} if token else {}
-    out: dict = {"url": url, "predict": [], "queue_start": None}
-    for clients in levels:
-        out["predict"].append(
-            asyncio.run(_predict_level(url, headers, clients, max(requests, clients)))
-        )
-    with Client(url) as client:
-        if client.health()["workers"]["alive"] and probes > 0:
-            _wait_idle(client)
-            _probe(client)  # a first job may pay for numba loading in a fresh worker
-            samples = [_probe(client) for _ in range(probes)]
-            server = [s["server_s"] for s in samples]
-            out["queue_start"] = {
-                "probes": probes,
-                "median_ms": 1000 * statistics.median(server),
-                "max_ms": 1000 * max(server),
-                "client_median_ms": 1000 * statistics.median(s["client_s"] for s in samples),
-            }
+# ------------------------------------------------------------------ /proc
+def _proc_tree(root: int) -> list[int]:
+    """``root`` and all its descendants (pids)."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        children.setdefault(int(fields[1]), []).append(int(entry))
+    out, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        out.append(pid)
+        todo.extend(children.get(pid, []))
     return out
 
 
-def main(args: argparse.Namespace) -> int:
+def tree_cpu_seconds(root: int) -> float:
+    """User + system CPU seconds of ``root``'s process tree (all threads), from /proc."""
+    total = 0
+    for pid in _proc_tree(root):
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += int(fields[11]) + int(fields[12])  # utime, stime (fields 14, 15)
+    return total / CLK_TCK
+
+
+def machine_busy_seconds() -> float:
+    """CPU seconds all cores spent busy since boot (/proc/stat, not idle or iowait)."""
+    with open("/proc/stat") as fh:
+        values = [int(v) for v in fh.readline().split()[1:]]
+    idle = values[3] + (values[4] if len(values) > 4 else 0)
+    return (sum(values[:8]) - idle) / CLK_TCK
+
+
+# -------------------------------------------------------------------- wrk
+_UNITS = {"us": 1e-3, "ms": 1.0, "s": 1e3, "m": 60e3}
+
+
+def _ms(text: str) -> float:
+    match = re.fullmatch(r"([\d.]+)(us|ms|s|m)", text)
+    if not match:
+        raise ValueError(f"cannot read wrk's latency {text!r}")
+    return float(match.group(1)) * _UNITS[match.group(2)]
+
+
+def parse_wrk(output: str) -> dict[str, float]:
+    """requests, req/s, p50/p99 (ms) and errors from ``wrk --latency`` output."""
+    requests = re.search(r"(\d+) requests in", output)
+    rate = re.search(r"Requests/sec:\s+([\d.]+)", output)
+    if not requests or not rate:
+        raise RuntimeError(f"wrk gave no summary:\n{output}")
+    pct = dict(re.findall(r"^\s+(50|99)(?:\.000)?%\s+(\S+)", output, flags=re.M))
+    bad = re.search(r"Non-2xx or 3xx responses: (\d+)", output)
+    sock = re.search(
+        r"Socket errors: connect (\d+), read (\d+), write (\d+), timeout (\d+)", output
+    )
+    return {
+        "requests": int(requests.group(1)),
+        "requests_per_s": float(rate.group(1)),
+        "p50_ms": _ms(pct["50"]),
+        "p99_ms": _ms(pct["99"]),
+        "errors": (int(bad.group(1)) if bad else 0)
+        + (sum(int(x) for x in sock.groups()) if sock else 0),
+    }
+
+
+def _lua(method: str, body: Any, headers: dict[str, str]) -> str:
+    lines = [f'wrk.method = "{method}"']
+    if body is not None:
+        lines.append(f"wrk.body = {json.dumps(json.dumps(body))}")
+        lines.append('wrk.headers["Content-Type"] = "application/json"')
+    lines += [f"wrk.headers[{json.dumps(k)}] = {json.dumps(v)}" for k, v in headers.items()]
+    return "\n".join(lines) + "\n"
+
+
+@dataclass
+class Scenario:
+    name: str
+    method: str
+    path: str
+    body: Any = None
+    headers: dict[str, str] | None = None
+
+
+def run_wrk(
+    url: str, scenario: Scenario, clients: int, duration: float, workdir: Path
+) -> dict[str, float]:
+    script = workdir / f"{scenario.name}.lua"
+    script.write_text(_lua(scenario.method, scenario.body, scenario.headers or {}))
+    threads = 1 if clients < 10 else 2
+    command = [
+        "wrk",
+        f"-t{threads}",
+        f"-c{clients}",
+        f"-d{max(1, round(duration))}s",
+        "--latency",
+        "--timeout",
+        "30s",
+        "-s",
+        str(script),
+        url.rstrip("/") + scenario.path,
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=duration + 60)
+    if done.returncode != 0:
+        raise RuntimeError(f"wrk failed ({done.returncode}): {done.stderr or done.stdout}")
+    return parse_wrk(done.stdout)
+
+
+def wait_quiet(server_pid: int | None, timeout: float = 120.0) -> None:
+    """Until the server uses under 5 % of a core: requests that wrk abandoned at the end
+    of a slow run are still being served, and would be charged to the next run."""
+    if not server_pid:
+        return
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        before = tree_cpu_seconds(server_pid)
+        time.sleep(0.25)
+        if tree_cpu_seconds(server_pid) - before < 0.05 * 0.25 + 1.0 / CLK_TCK:
+            return
+
+
+def measure(
+    url: str, scenario: Scenario, clients: int, duration: float, server_pid: int | None, workdir
+) -> dict[str, Any]:
+    """One wrk run with the server's, the client's and the machine's CPU around it.
+
+    A run that completes fewer than 50 requests is made again, longer (up to
+    30 s), so that every figure rests on enough requests."""
+    wait_quiet(server_pid)
+    before_server = tree_cpu_seconds(server_pid) if server_pid else 0.0
+    before_client = os.times()
+    before_machine = machine_busy_seconds()
+    wall0 = time.monotonic()
+    figures = run_wrk(url, scenario, clients, duration, workdir)
+    wall = time.monotonic() - wall0
+    after_client = os.times()
+    machine = machine_busy_seconds() - before_machine
+    server = (tree_cpu_seconds(server_pid) - before_server) if server_pid else float("nan")
+    client = (after_client.children_user - before_client.children_user) + (
+        after_client.children_system - before_client.children_system
+    )
+    n = max(1, figures["requests"])
+    if n < 50 and duration < 30:
+        return measure(url, scenario, clients, min(30, 4 * duration), server_pid, workdir)
+    if figures["errors"]:
+        raise RuntimeError(
+            f"{scenario.name} at {clients} clients: {figures['errors']} failed requests"
+        )
+    return {
+        **figures,
+        "clients": clients,
+        "server_cpu_ms": 1000 * server / n,
+        "client_cpu_ms": 1000 * client / n,
+        "server_cores": server / wall,
+        "other_cores": max(0.0, (machine - client - (server if server_pid else 0.0)) / wall),
+    }
+
+
+def _median_row(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    keys = [
+        "requests_per_s",
+        "p50_ms",
+        "p99_ms",
+        "server_cpu_ms",
+        "client_cpu_ms",
+        "server_cores",
+        "other_cores",
+    ]
+    row = {k: statistics.median(s[k] for s in samples) for k in keys}
+    row["clients"] = samples[0]["clients"]
+    row["requests"] = sum(s["requests"] for s in samples)
+    row["repeats"] = len(samples)
+    return row
+
+
+# ---------------------------------------------------------------- history
+def fill_history(database_url: str, n: int, *, sweep_runs: int = 0) -> str | None:
+    """Insert ``n`` finished jobs (older than any live one) in one transaction.
+
+    The rows look like a working service's: mostly successful simulate jobs
+    with inputs and a summary output, some failed, a few fit-law and sweep
+    parents; with ``sweep_runs`` one sweep parent and that many children
+    are among them. Returns the sweep parent's id (None without one).
+    Uses executemany inside one BEGIN IMMEDIATE (about 2-5 s for 100 000).
+    """
+    from sqlalchemy import insert
+
+    from . import db
+
+    engine = db.make_engine(database_url)
+    start = dt.datetime.now(dt.UTC) - dt.timedelta(days=400)
+    parent_id = str(uuid.uuid4()) if sweep_runs else None
+    rows: list[dict[str, Any]] = []
+
+    def row(i: int, process: str, status: str, parent: str | None) -> dict[str, Any]:
+        created = start + dt.timedelta(seconds=60 * i)
+        jid = str(uuid.uuid4())
+        return {
+            "id": jid,
+            "process": process,
+            "status": status,
+            "inputs": {"kind": "binary", "t_end": 0.05, "seed": i},
+            "outputs": {"summary": {"N_f": [1.0, 2.0, 3.5], "D_f": 12.5, "steps": 1000 + i}}
+            if status == "successful"
+            else None,
+            "message": "finished" if status == "successful" else "simulation failed: NaN",
+            "progress": 100.0,
+            "parent_id": parent,
+            "idempotency_key": None,
+            "request_hash": "0" * 64,
+            "attempts": 1,
+            "max_attempts": 3,
+            "worker_id": "bench:0",
+            "lease_expires": None,
+            "created": created,
+            "started": created,
+            "finished": created + dt.timedelta(seconds=5),
+            "updated": created + dt.timedelta(seconds=5),
+        }
+
+    plain = n - (sweep_runs + 1 if sweep_runs else 0)
+    for i in range(max(0, plain)):
+        process = "fit-law" if i % 97 == 0 else "sweep" if i % 101 == 0 else "simulate"
+        rows.append(row(i, process, "failed" if i % 13 == 0 else "successful", None))
+    if parent_id is not None:
+        base = max(0, plain)
+        parent = row(base, "sweep", "successful", None)
+        parent["id"] = parent_id
+        rows.append(parent)
+        for k in range(sweep_runs):
+            rows.append(row(base + 1 + k, "simulate", "successful", parent_id))
+    try:
+        with db.writer(engine).begin() as conn:
+            if rows:
+                conn.execute(insert(db.Job.__table__), rows)
+    finally:
+        engine.dispose()
+    return parent_id
+
+
+# ----------------------------------------------------------------- server
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class Server:
+    """``floclab serve --workers 0`` on a free port with a temporary data folder."""
+
+    def __init__(self, workdir: Path, web_workers: int | None = None):
+        self.port = _free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.data_dir = workdir / "data"
+        self.database_url = f"sqlite:///{self.data_dir / 'floclab.sqlite'}"
+        command = [
+            sys.executable,
+            "-m",
+            "floclab.service.cli",
+            "serve",
+            "--workers",
+            "0",
+            "--port",
+            str(self.port),
+            "--data-dir",
+            str(self.data_dir),
+        ]
+        if web_workers is not None:
+            command += ["--web-workers", str(web_workers)]
+        env = {k: v for k, v in os.environ.items() if not k.startswith("FLOCLAB_")}
+        self.log = open(workdir / "server.log", "wb")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(command, stdout=self.log, stderr=subprocess.STDOUT, env=env)
+
+    def wait_ready(self, timeout: float = 120) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the server exited ({self.proc.returncode}); see its log")
+            try:
+                if httpx.get(self.url + "/processes", timeout=2).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise TimeoutError("the server did not answer in time")
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.log.close()
+
+
+# -------------------------------------------------------------------- run
+def _scenarios(job_id: str, sweep_id: str | None, token: str | None) -> dict[str, Scenario]:
+    auth = {"Authorization": f"Bearer {token}"} if token else {}
+    out = {
+        "predict": Scenario(
+            "predict", "POST", "/processes/predict/execution", {"inputs": PREDICT}, auth
+        ),
+        "status": Scenario("status", "GET", f"/jobs/{job_id}"),
+        "list": Scenario("list", "GET", "/jobs?limit=10"),
+        "list-status": Scenario("list-status", "GET", "/jobs?status=failed&limit=10"),
+        "submit": Scenario(
+            "submit",
+            "POST",
+            "/processes/simulate/execution",
+            {"inputs": PROBE_SCENE},
+            {**auth, "Prefer": "respond-async"},
+        ),
+    }
+    if sweep_id is not None:
+        out["list-parent"] = Scenario("list-parent", "GET", f"/jobs?parent={sweep_id}&limit=10")
+    return out
+
+
+def _phase(
+    url: str,
+    scenarios: dict[str, Scenario],
+    names: list[str],
+    levels: list[int],
+    args,
+    server_pid,
+    workdir,
+    log,
+) -> list[dict[str, Any]]:
+    rows = []
+    for name in names:
+        if name not in scenarios:
+            continue
+        for clients in levels:
+            run_wrk(url, scenarios[name], clients, 1, workdir)  # warm-up
+            samples = [
+                measure(url, scenarios[name], clients, args.duration, server_pid, workdir)
+                for _ in range(max(1, args.repeat))
+            ]
+            row = {"scenario": name, **_median_row(samples)}
+            rows.append(row)
+            log(_format_row(row))
+    return rows
+
+
+def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
+    from .client import default_token
+
+    if shutil.which("wrk") is None:
+        raise SystemExit(INSTALL_HINT)
     levels = [int(x) for x in str(args.concurrency).split(",") if x.strip()]
-    figures = run(args.url, levels, args.requests, args.probes)
-    if args.json:
+    names = [x.strip() for x in str(args.scenarios).split(",") if x.strip()]
+    token = default_token() if args.url else None
+    workdir = Path(tempfile.mkdtemp(prefix="floclab-bench-api-"))
+    server = None
+    try:
+        if args.url:
+            url, pid, database_url = args.url, args.server_pid, args.database_url
+        else:
+            server = Server(workdir, args.web_workers)
+            server.wait_ready()
+            url, pid, database_url = server.url, server.proc.pid, server.database_url
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        with httpx.Client(base_url=url, headers=headers, timeout=30) as http:
+            job = http.post(
+                "/processes/simulate/execution",
+                json={"inputs": PROBE_SCENE},
+                headers={"Prefer": "respond-async"},
+            )
+            job.raise_for_status()
+            job_id = job.json()["jobID"]
+        out: dict[str, Any] = {
+            "url": url,
+            "server_pid": pid,
+            "cores": os.cpu_count(),
+            "loadavg_start": open("/proc/loadavg").read().split()[:3],
+            "duration_s": args.duration,
+            "repeat": args.repeat,
+            "phases": [],
+        }
+        log(_header())
+        sweep_id = None
+        if database_url and "list-parent" in names:
+            sweep_id = fill_history(database_url, SWEEP_RUNS + 1, sweep_runs=SWEEP_RUNS)
+        log(f"-- fresh database (1 job, one {SWEEP_RUNS}-run sweep; submit adds its jobs)")
+        rows = _phase(
+            url, _scenarios(job_id, sweep_id, token), names, levels, args, pid, workdir, log
+        )
+        out["phases"].append({"history": "fresh", "rows": rows})
+        if args.history > 0 and database_url:
+            t0 = time.monotonic()
+            fill_history(database_url, args.history)
+            took = time.monotonic() - t0
+            log(f"-- with {args.history} more jobs stored (bulk insert took {took:.1f} s)")
+            rows = _phase(
+                url, _scenarios(job_id, sweep_id, token), names, levels, args, pid, workdir, log
+            )
+            out["phases"].append({"history": args.history, "rows": rows})
+        elif args.history > 0:
+            log("-- history phase skipped: give --database-url of the running service")
+        out["loadavg_end"] = open("/proc/loadavg").read().split()[:3]
+        return out
+    finally:
+        if server is not None:
+            server.stop()
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _header() -> str:
+    return (
+        f"{'scenario':12} {'clients':>7} {'req/s':>8} {'p50 ms':>8} {'p99 ms':>8} "
+        f"{'server CPU ms/req':>17} {'client ms/req':>13} {'server cores':>12} {'other cores':>11}"
+    )
+
+
+def _format_row(row: dict[str, Any]) -> str:
+    return (
+        f"{row['scenario']:12} {row['clients']:7d} {row['requests_per_s']:8.0f} "
+        f"{row['p50_ms']:8.2f} {row['p99_ms']:8.2f} {row['server_cpu_ms']:17.3f} "
+        f"{row['client_cpu_ms']:13.3f} {row['server_cores']:12.2f} {row['other_cores']:11.2f}"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    quiet = args.json
+    figures = run(args, log=(lambda *_: None) if quiet else print)
+    if quiet:
         print(json.dumps(figures, indent=2))
         return 0
-    print(f"floclab bench api  {figures['url']}")
-    print(f"predict (sync, paper law, {args.requests} requests per level)")
-    print(f"  {'clients':>7}  {'req/s':>8}  {'p50 ms':>8}  {'p99 ms':>8}")
-    for row in figures["predict"]:
-        print(
-            f"  {row['clients']:7d}  {row['requests_per_s']:8.1f}  {row['p50_ms']:8.2f}  {row['p99_ms']:8.2f}"
-        )
-    start = figures["queue_start"]
-    if start is None:
-        print("queue start: skipped (no live workers)")
-    else:
-        print(
-            f"queue start (submission -> worker start, idle workers, {start['probes']} jobs): "
-            f"median {start['median_ms']:.0f} ms, max {start['max_ms']:.0f} ms "
-            f"(seen by the client after {start['client_median_ms']:.0f} ms)"
-        )
+    print(
+        f"{figures['cores']} cores; load average {' '.join(figures['loadavg_start'])} at start, "
+        f"{' '.join(figures['loadavg_end'])} at the end; medians of {figures['repeat']} runs "
+        f"of {figures['duration_s']:g} s"
+    )
     return 0

@@ -59,13 +59,19 @@ def _serve(args: argparse.Namespace) -> int:
         if value is not None
     }
     settings = Settings(**overrides)
-    uvicorn.run(
-        create_app(settings),
-        host=settings.host,
-        port=settings.port,
-        log_level=args.log_level,
-        timeout_graceful_shutdown=5,
-    )
+    # No access log unless asked for: a log record per request costs more CPU
+    # than a small request itself.
+    options = {
+        "log_level": args.log_level,
+        "access_log": args.access_log,
+        "timeout_graceful_shutdown": 5,
+    }
+    if args.web_workers > 1:
+        from .webworkers import serve
+
+        serve(settings, args.web_workers, **options)
+        return 0
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, **options)
     return 0
 
 
@@ -228,6 +234,16 @@ def build_parser() -> argparse.ArgumentParser:
     serve.add_argument("--database-url", help="SQLAlchemy URL (default SQLite in the data folder)")
     serve.add_argument(
         "--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"]
+    )
+    serve.add_argument(
+        "--access-log", action="store_true", help="log every request (off by default: CPU)"
+    )
+    serve.add_argument(
+        "--web-workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="API processes (default 1); the job workers keep one supervisor (docs/service-internals.md)",
     )
     serve.set_defaults(func=_serve)
 

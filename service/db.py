@@ -100,14 +100,14 @@ class Job(Base):
     __tablename__ = "jobs"
 
     id: Mapped[str] = mapped_column(String(36), primary_key=True)
-    process: Mapped[str] = mapped_column(String(64), index=True)
-    status: Mapped[str] = mapped_column(String(16), index=True, default=ACCEPTED)
+    process: Mapped[str] = mapped_column(String(64))
+    status: Mapped[str] = mapped_column(String(16), default=ACCEPTED)
     inputs: Mapped[dict] = mapped_column(JSON)
     outputs: Mapped[dict | None] = mapped_column(JSON, nullable=True)
     message: Mapped[str | None] = mapped_column(Text, nullable=True)
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     parent_id: Mapped[str | None] = mapped_column(
-        String(36), ForeignKey("jobs.id", ondelete="CASCADE"), nullable=True, index=True
+        String(36), ForeignKey("jobs.id", ondelete="CASCADE"), nullable=True
     )
     idempotency_key: Mapped[str | None] = mapped_column(String(255), nullable=True, unique=True)
     request_hash: Mapped[str] = mapped_column(String(64))
@@ -120,10 +120,49 @@ class Job(Base):
     finished: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     updated: Mapped[dt.datetime] = mapped_column(UTCDateTime)
 
+    # One index per filter set of the job lists, in the lists' order (created,
+    # id), so that a page reads ``limit`` index entries however many jobs are
+    # stored (migration 0002). The claim (oldest accepted first) and the
+    # sweep queries (children in submission order) read the same indexes
+    # forwards. :data:`LIST_INDEXES` maps a filter set to its index.
     __table_args__ = (
-        # the claim query: oldest accepted job first
-        Index("ix_jobs_status_created", "status", "created"),
+        Index("ix_jobs_created_id", "created", "id"),
+        Index("ix_jobs_status_created_id", "status", "created", "id"),
+        Index("ix_jobs_process_created_id", "process", "created", "id"),
+        Index("ix_jobs_process_status_created_id", "process", "status", "created", "id"),
+        Index("ix_jobs_parent_created_id", "parent_id", "created", "id"),
+        Index("ix_jobs_parent_status_created_id", "parent_id", "status", "created", "id"),
     )
+
+
+#: the index serving each set of job-list filters (parent, process, status);
+#: with a parent the process filter is applied to the sweep's runs (bounded
+#: by the sweep's size), not by an index of its own
+LIST_INDEXES = {
+    frozenset(): "ix_jobs_created_id",
+    frozenset({"status"}): "ix_jobs_status_created_id",
+    frozenset({"process"}): "ix_jobs_process_created_id",
+    frozenset({"process", "status"}): "ix_jobs_process_status_created_id",
+    frozenset({"parent"}): "ix_jobs_parent_created_id",
+    frozenset({"parent", "status"}): "ix_jobs_parent_status_created_id",
+    frozenset({"parent", "process"}): "ix_jobs_parent_created_id",
+    frozenset({"parent", "process", "status"}): "ix_jobs_parent_status_created_id",
+}
+
+
+class JobCount(Base):
+    """Number of jobs per (process, status), kept by SQLite triggers (migration 0002).
+
+    ``numberMatched`` of a job list and ``/health`` sum a few of these rows
+    instead of counting the table. The triggers run in the transaction of
+    each insert, status change and delete, so the counts are exact.
+    """
+
+    __tablename__ = "job_counts"
+
+    process: Mapped[str] = mapped_column(String(64), primary_key=True)
+    status: Mapped[str] = mapped_column(String(16), primary_key=True)
+    n: Mapped[int] = mapped_column(Integer)
 
 
 class Law(Base):
@@ -137,6 +176,11 @@ class Law(Base):
     body: Mapped[dict] = mapped_column(JSON)
     source_job_id: Mapped[str | None] = mapped_column(
         String(36), ForeignKey("jobs.id", ondelete="SET NULL"), nullable=True
+    )
+
+    __table_args__ = (
+        Index("ix_laws_created_id", "created", "id"),  # /laws, oldest first
+        Index("ix_laws_source_job_id", "source_job_id"),  # the ON DELETE SET NULL lookup
     )
 
 

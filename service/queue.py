@@ -28,20 +28,39 @@ never live ORM objects, so callers cannot lazily hit a closed session.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import dataclasses
 import datetime as dt
 import hashlib
+import heapq
+import itertools
 import json
 import uuid
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from sqlalchemy import Engine, func, select, update
+from sqlalchemy import Engine, Select, func, select, tuple_, update
 from sqlalchemy.orm import Session
 
 from . import db
-from .db import ACCEPTED, DISMISSED, FAILED, RUNNING, SUCCESSFUL, TERMINAL, Job, Law, utcnow
+from .db import (
+    ACCEPTED,
+    DISMISSED,
+    FAILED,
+    RUNNING,
+    SUCCESSFUL,
+    TERMINAL,
+    Job,
+    JobCount,
+    Law,
+    utcnow,
+)
+
+#: a job list with more (status x process) combinations than this is read
+#: with one IN query instead of one index range per combination
+MAX_LIST_ARMS = 32
 
 
 class JobNotFound(KeyError):
@@ -122,6 +141,52 @@ class JobRecord:
             if isinstance(value, dt.datetime):
                 out[key] = value.isoformat()
         return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Cursor:
+    """A position in a job list (newest first): the (created, id) of the last job seen.
+
+    The next page is the jobs strictly after it in ``created DESC, id DESC``
+    order, so jobs inserted meanwhile (all newer) neither shift nor repeat
+    the pages that follow (keyset pagination).
+    """
+
+    created: dt.datetime
+    id: str
+
+    def encode(self) -> str:
+        raw = f"{self.created.isoformat()}|{self.id}".encode()
+        return base64.urlsafe_b64encode(raw).decode().rstrip("=")
+
+    @classmethod
+    def decode(cls, token: str) -> Cursor:
+        """The cursor of ``token``; ValueError for anything this store did not write."""
+        try:
+            raw = base64.urlsafe_b64decode(token + "=" * (-len(token) % 4)).decode()
+            stamp, job_id = raw.split("|", 1)
+            created = dt.datetime.fromisoformat(stamp)
+        except (binascii.Error, UnicodeDecodeError, ValueError):
+            raise ValueError(f"{token!r} is not a cursor of this job list") from None
+        if created.tzinfo is None or not job_id or len(job_id) > 36:
+            raise ValueError(f"{token!r} is not a cursor of this job list")
+        return cls(created, job_id)
+
+
+@dataclasses.dataclass(frozen=True)
+class JobPage:
+    """One page of a job list: the jobs, the total matching (None when not
+    counted) and the cursor of the next page (None on the last page)."""
+
+    jobs: list[JobRecord]
+    total: int | None
+    next: Cursor | None
+
+
+def _values(value: str | Iterable[str] | None) -> list[str] | None:
+    if value is None:
+        return None
+    return list(dict.fromkeys([value] if isinstance(value, str) else value))
 
 
 def _record(job: Job) -> JobRecord:
@@ -270,6 +335,14 @@ class JobStore:
             job = s.get(Job, job_id)
             return _record(job) if job is not None else None
 
+    def get_many(self, job_ids: Iterable[str]) -> dict[str, JobRecord]:
+        """The jobs of ``job_ids`` that exist, by id (one query)."""
+        ids = list(job_ids)
+        if not ids:
+            return {}
+        with self._read() as s:
+            return {j.id: _record(j) for j in s.scalars(select(Job).where(Job.id.in_(ids)))}
+
     def list(
         self,
         status: str | Iterable[str] | None = None,
@@ -278,21 +351,110 @@ class JobStore:
         limit: int = 100,
         offset: int = 0,
     ) -> tuple[list[JobRecord], int]:
-        """Jobs newest first, filtered; returns ``(page, total matching)``."""
+        """Jobs newest first, filtered; returns ``(page, total matching)``.
+
+        See :meth:`page` for keyset pagination (what the API's links use).
+        """
+        page = self.page(status, process, parent_id, limit=limit, offset=offset)
+        return page.jobs, int(page.total or 0)
+
+    def page(
+        self,
+        status: str | Iterable[str] | None = None,
+        process: str | Iterable[str] | None = None,
+        parent_id: str | None = None,
+        *,
+        limit: int = 100,
+        offset: int = 0,
+        after: Cursor | None = None,
+        count: bool = True,
+    ) -> JobPage:
+        """Jobs newest first (``created DESC, id DESC``), filtered, after a cursor.
+
+        Each (status, process) combination asked for is one range of the
+        index of its filter set (:data:`db.LIST_INDEXES`) read from ``after``
+        for ``offset + limit + 1`` entries; the ranges are merged here. So a
+        page costs the same with a million jobs stored as with ten
+        (``offset`` still skips rows one by one: use ``after``). ``total``
+        (when ``count``) comes from the ``job_counts`` table, or for a
+        sweep's runs from the parent index (bounded by the sweep's size).
+        """
+        statuses, processes = _values(status), _values(process)
+        if statuses == [] or processes == []:
+            return JobPage([], 0 if count else None, None)
+        by_index = processes if parent_id is None else None  # with a parent: a plain filter
+        arms = list(itertools.product(statuses or [None], by_index or [None]))
+        want = offset + limit + 1
+        with self._read() as s:
+            if len(arms) <= MAX_LIST_ARMS:
+                queries = [
+                    self._list_query(st, [pr] if pr else None, parent_id, processes, after)
+                    for st, pr in arms
+                ]
+            else:  # a pathological filter list: correct, not flat
+                queries = [self._list_query(None, processes, parent_id, processes, after, statuses)]
+            ranges = [s.scalars(q.limit(want)).all() for q in queries]
+            merged = heapq.merge(*ranges, key=lambda j: (j.created, j.id), reverse=True)
+            rows = list(itertools.islice(merged, offset, want))
+            total = self._count(s, statuses, processes, parent_id) if count else None
+        more = len(rows) > limit
+        rows = rows[:limit]
+        cursor = Cursor(rows[-1].created, rows[-1].id) if more and rows else None
+        return JobPage([_record(j) for j in rows], total, cursor)
+
+    @staticmethod
+    def _list_query(
+        status: str | None,
+        processes: list[str] | None,
+        parent_id: str | None,
+        parent_processes: list[str] | None,
+        after: Cursor | None,
+        statuses: list[str] | None = None,
+    ) -> Select:
         query = select(Job)
-        for column, value in ((Job.status, status), (Job.process, process)):
-            if value is None:
-                continue
-            values = [value] if isinstance(value, str) else list(value)
-            query = query.where(column.in_(values))
+        if status is not None:
+            query = query.where(Job.status == status)
+        if statuses is not None:
+            query = query.where(Job.status.in_(statuses))
         if parent_id is not None:
             query = query.where(Job.parent_id == parent_id)
-        with self._read() as s:
-            total = s.scalar(select(func.count()).select_from(query.subquery()))
-            rows = s.scalars(
-                query.order_by(Job.created.desc(), Job.id).limit(limit).offset(offset)
-            ).all()
-            return [_record(j) for j in rows], int(total)
+            if parent_processes is not None:
+                query = query.where(Job.process.in_(parent_processes))
+        elif processes is not None:
+            query = query.where(
+                Job.process == processes[0] if len(processes) == 1 else Job.process.in_(processes)
+            )
+        if after is not None:
+            query = query.where(tuple_(Job.created, Job.id) < (after.created, after.id))
+        return query.order_by(Job.created.desc(), Job.id.desc())
+
+    @property
+    def _counted(self) -> bool:
+        """job_counts is kept by triggers (SQLite; migration 0002)."""
+        return self.engine.dialect.name == "sqlite"
+
+    def _count(
+        self,
+        s: Session,
+        statuses: list[str] | None,
+        processes: list[str] | None,
+        parent_id: str | None,
+    ) -> int:
+        if parent_id is None and self._counted:
+            query = select(func.coalesce(func.sum(JobCount.n), 0))
+            if statuses is not None:
+                query = query.where(JobCount.status.in_(statuses))
+            if processes is not None:
+                query = query.where(JobCount.process.in_(processes))
+            return int(s.scalar(query) or 0)
+        query = select(func.count()).select_from(Job)
+        if statuses is not None:
+            query = query.where(Job.status.in_(statuses))
+        if processes is not None:
+            query = query.where(Job.process.in_(processes))
+        if parent_id is not None:
+            query = query.where(Job.parent_id == parent_id)
+        return int(s.scalar(query) or 0)
 
     def children(self, parent_id: str) -> list[JobRecord]:
         """All children of a sweep parent, in submission order."""
@@ -304,9 +466,13 @@ class JobStore:
 
     def counts(self) -> dict[str, int]:
         """Number of jobs in each state (for /health)."""
-        with self._read() as s:
-            rows = s.execute(select(Job.status, func.count()).group_by(Job.status)).all()
         out = {status: 0 for status in db.STATUSES}
+        with self._read() as s:
+            if self._counted:  # kept by triggers: a few rows, not the whole table
+                for status, n in s.execute(select(JobCount.status, JobCount.n)):
+                    out[status] = out.get(status, 0) + int(n)
+                return out
+            rows = s.execute(select(Job.status, func.count()).group_by(Job.status)).all()
         out.update({status: int(n) for status, n in rows})
         return out
 

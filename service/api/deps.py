@@ -2,9 +2,10 @@
 
 A route states what it needs in its signature (``job: JobDep``) and gets it
 checked: an unknown process or job never reaches the route body, it is a
-404 problem raised here. The dependencies that do no I/O are ``async def``
-so that FastAPI runs them on the event loop instead of paying a thread
-hand-off for each (``get_job`` reads the database and stays in the pool).
+404 problem raised here. Every dependency is ``async def``: FastAPI runs a
+plain ``def`` dependency in the thread pool, a hand-off and back that costs
+more CPU than most of them do. ``get_job`` sends its one database read to
+the pool itself, once.
 """
 
 from __future__ import annotations
@@ -12,12 +13,14 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import Depends, Path, Request
+from fastapi.concurrency import run_in_threadpool
 
 from .. import problems
 from ..executors import Executor
 from ..processes import PROCESSES, Process
 from ..queue import JobRecord, JobStore
 from ..settings import Settings
+from ..watch import JobWatcher
 
 
 async def get_settings(request: Request) -> Settings:
@@ -32,7 +35,12 @@ async def get_executor(request: Request) -> Executor:
     return request.app.state.executor
 
 
+async def get_watcher(request: Request) -> JobWatcher:
+    return request.app.state.watcher
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+WatcherDep = Annotated[JobWatcher, Depends(get_watcher)]
 ExecutorDep = Annotated[Executor, Depends(get_executor)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
 
@@ -48,10 +56,10 @@ async def get_process(
     return process
 
 
-def get_job(
+async def get_job(
     job_id: Annotated[str, Path(description="job identifier")], store: StoreDep
 ) -> JobRecord:
-    record = store.get(job_id)
+    record = await run_in_threadpool(store.get, job_id)
     if record is None:
         raise problems.no_such_job(job_id)
     return record

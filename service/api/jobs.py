@@ -8,16 +8,17 @@ from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
 
-import anyio
 from fastapi import APIRouter, Query, Request
-from fastapi.responses import FileResponse, StreamingResponse
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+from pydantic import BaseModel
 
 from .. import problems
-from ..queue import JobRecord
+from ..queue import Cursor, JobRecord
 from ..settings import Settings
 from ..storage import plots_dir, trajectory_path
 from . import plots
-from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep
+from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep, WatcherDep
 from .links import TRAJECTORY_PROCESSES, job_links
 from .models import JSON, JobList, JobStatus, Link, StatusInfo
 
@@ -50,13 +51,35 @@ def status_info(job: JobRecord) -> StatusInfo:
     )
 
 
-def _relative(request: Request, offset: int) -> str:
-    url = request.url.include_query_params(offset=offset)
-    return f"{url.path}?{url.query}"
+def json_response(document: BaseModel, status_code: int = 200, headers=None) -> Response:
+    """A response model serialized once, by pydantic-core.
+
+    Routes declare their ``response_model`` for the OpenAPI document but
+    return this, so FastAPI does not validate and serialize the model a
+    second time (a third of a small route's CPU).
+    """
+    return Response(document.model_dump_json(), status_code, headers, media_type="application/json")
+
+
+def _relative(request: Request, **params) -> str:
+    url = request.url.remove_query_params(["offset", "cursor"])
+    url = url.include_query_params(**{k: v for k, v in params.items() if v is not None})
+    return f"{url.path}?{url.query}" if url.query else url.path
+
+
+def _cursor(token: str | None) -> Cursor | None:
+    if token is None:
+        return None
+    try:
+        return Cursor.decode(token)
+    except ValueError as exc:
+        raise problems.invalid_input(
+            [{"loc": ("query", "cursor"), "msg": str(exc), "type": "value_error"}]
+        ) from None
 
 
 @router.get("/jobs", response_model=JobList, summary="List jobs (newest first)")
-def list_jobs(
+async def list_jobs(
     request: Request,
     store: StoreDep,
     status: Annotated[
@@ -68,29 +91,54 @@ def list_jobs(
     process: Annotated[list[str] | None, Query(description="synonym of processID")] = None,
     parent: Annotated[str | None, Query(description="only the runs of this sweep")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-    offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
-) -> JobList:
-    records, total = store.list(
-        status=status, process=processID or process, parent_id=parent, limit=limit, offset=offset
+    offset: Annotated[
+        int, Query(ge=0, le=MAX_OFFSET, description="skip this many jobs (slow: prefer cursor)")
+    ] = 0,
+    cursor: Annotated[
+        str | None,
+        Query(max_length=200, description="from a 'next' link: the page after the one it ends"),
+    ] = None,
+):
+    """Newest first. The ``next`` link carries a cursor (the last job of this
+    page), so paging costs the same on page 1000 as on page 1 and jobs
+    submitted meanwhile neither repeat nor skip entries."""
+    after = _cursor(cursor)
+    page = await run_in_threadpool(
+        store.page,
+        status,
+        processID or process,
+        parent,
+        limit=limit,
+        offset=offset,
+        after=after,
     )
-    links = [Link(href=_relative(request, offset), rel="self", type=JSON)]
-    if offset + len(records) < total:
-        links.append(Link(href=_relative(request, offset + limit), rel="next", type=JSON))
+    links = [
+        Link(href=_relative(request, cursor=cursor, offset=offset or None), rel="self", type=JSON)
+    ]
+    if page.next is not None:
+        links.append(
+            Link(href=_relative(request, cursor=page.next.encode()), rel="next", type=JSON)
+        )
     if offset > 0:
-        links.append(Link(href=_relative(request, max(0, offset - limit)), rel="prev", type=JSON))
-    return JobList(
-        jobs=[status_info(r) for r in records],
-        links=links,
-        numberMatched=total,
-        numberReturned=len(records),
+        previous = max(0, offset - limit) or None
+        links.append(
+            Link(href=_relative(request, cursor=cursor, offset=previous), rel="prev", type=JSON)
+        )
+    return json_response(
+        JobList(
+            jobs=[status_info(r) for r in page.jobs],
+            links=links,
+            numberMatched=page.total or 0,
+            numberReturned=len(page.jobs),
+        )
     )
 
 
 @router.get(
     "/jobs/{job_id}", response_model=StatusInfo, summary="Status of a job", responses=NOT_FOUND
 )
-def get_status(job: JobDep) -> StatusInfo:
-    return status_info(job)
+async def get_status(job: JobDep):
+    return json_response(status_info(job))
 
 
 @router.delete(
@@ -99,8 +147,8 @@ def get_status(job: JobDep) -> StatusInfo:
     responses=NOT_FOUND,
     summary="Dismiss a job (a running job is stopped and its worker freed)",
 )
-def dismiss(job: JobDep, executor: ExecutorDep) -> StatusInfo:
-    return status_info(executor.cancel(job.id))
+async def dismiss(job: JobDep, executor: ExecutorDep):
+    return json_response(status_info(await run_in_threadpool(executor.cancel, job.id)))
 
 
 def require_successful(job: JobRecord) -> None:
@@ -138,9 +186,9 @@ def require_successful(job: JobRecord) -> None:
         410: {"model": problems.ProblemDocument, "description": "the job was dismissed"},
     },
 )
-def results(job: JobDep) -> dict[str, Any]:
+async def results(job: JobDep) -> JSONResponse:
     require_successful(job)
-    return job.outputs or {}
+    return JSONResponse(job.outputs or {})
 
 
 def _trajectory(job: JobRecord, settings: Settings) -> Path:
@@ -199,37 +247,42 @@ def _sse(event: str, data: Any, event_id: int | None = None) -> str:
 )
 async def events(
     job: JobDep,
-    store: StoreDep,
+    watcher: WatcherDep,
     timeout: Annotated[
         float, Query(gt=0, le=3600, description="close the stream after this many seconds")
     ] = 600,
     interval: Annotated[
-        float, Query(ge=0.05, le=10, description="polling interval in seconds")
+        float,
+        Query(ge=0.05, le=10, description="how soon a change is seen at most, in seconds"),
     ] = 0.5,
 ) -> StreamingResponse:
     """One ``status`` event (a statusInfo) each time the job changes, then ``end``
-    when it reaches a final state, or ``timeout`` after ``timeout`` seconds."""
+    when it reaches a final state, or ``timeout`` after ``timeout`` seconds.
+
+    The stream does not poll the database: it waits on the process's shared
+    :class:`floclab.service.watch.JobWatcher`, which reads the followed jobs
+    only when the database changed."""
 
     async def stream():
         deadline = time.monotonic() + timeout
-        record: JobRecord | None = job
-        last, sent_at, n = None, time.monotonic(), 0
-        while record is not None:
-            info = status_info(record).model_dump(mode="json")
-            if info != last:
-                yield _sse("status", info, n)
-                last, sent_at, n = info, time.monotonic(), n + 1
-            elif time.monotonic() - sent_at > KEEPALIVE_SECONDS:
-                yield ": keep-alive\n\n"
-                sent_at = time.monotonic()
+        record, n = job, 0
+        while True:
+            yield _sse("status", status_info(record).model_dump(mode="json"), n)
+            n += 1
             if record.terminal:
                 yield _sse("end", {"jobID": record.id, "status": record.status})
                 return
-            if time.monotonic() > deadline:
-                yield _sse("timeout", {"jobID": record.id, "status": record.status})
-                return
-            await anyio.sleep(interval)
-            record = await anyio.to_thread.run_sync(store.get, job.id)
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    yield _sse("timeout", {"jobID": record.id, "status": record.status})
+                    return
+                fresh = await watcher.wait(record, min(left, KEEPALIVE_SECONDS), interval)
+                if fresh is not None:
+                    record = fresh
+                    break
+                if deadline - time.monotonic() > 0:
+                    yield ": keep-alive\n\n"
 
     return StreamingResponse(
         stream(),

@@ -26,7 +26,7 @@ router = APIRouter(tags=["service"])
 
 
 @router.get("/", response_model=LandingPage, summary="Landing page")
-def landing() -> LandingPage:
+async def landing() -> LandingPage:
     return LandingPage(
         title="floclab",
         description=(
@@ -53,7 +53,7 @@ def landing() -> LandingPage:
 
 
 @router.get("/conformance", response_model=Conformance, summary="Conformance classes")
-def conformance() -> Conformance:
+async def conformance() -> Conformance:
     return Conformance(conformsTo=CONFORMANCE)
 
 

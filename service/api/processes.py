@@ -13,7 +13,8 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Header, Response
+from fastapi import APIRouter, Depends, Header
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
@@ -21,7 +22,7 @@ from .. import problems
 from ..processes import PROCESSES, LimitError, Process, check_limits, execute_inline
 from ..queue import CHILD_KEY_PREFIX
 from .deps import ExecutorDep, ProcessDep, SettingsDep, StoreDep
-from .jobs import status_info
+from .jobs import json_response, status_info
 from .links import job_href, process_links
 from .models import (
     ExecuteRequest,
@@ -89,7 +90,7 @@ def _describe(process: Process) -> ProcessDescription:
 
 
 @router.get("/processes", response_model=ProcessList, summary="List the processes")
-def list_processes() -> ProcessList:
+async def list_processes() -> ProcessList:
     return ProcessList(
         processes=[_summary(p) for p in PROCESSES.values() if p.available],
         links=[Link(href="/processes", rel="self", type="application/json")],
@@ -103,11 +104,11 @@ def list_processes() -> ProcessList:
     summary="Describe a process and its input schema",
     responses={404: PROBLEMS[404]},
 )
-def describe_process(process: ProcessDep) -> ProcessDescription:
+async def describe_process(process: ProcessDep) -> ProcessDescription:
     return _describe(process)
 
 
-def validated_inputs(
+async def validated_inputs(
     process: ProcessDep, request: ExecuteRequest, settings: SettingsDep
 ) -> dict[str, Any]:
     """The request's inputs parsed by the process's model and checked against the limits.
@@ -115,6 +116,7 @@ def validated_inputs(
     422 names each bad field (``inputs.D: Input should be greater than 0``); a
     job over a configured limit is refused (LimitError) before anything is stored.
     Returns the inputs as given (JSON), which is what the job stores.
+    CPU only (no I/O), so it runs on the event loop, not in the thread pool.
     """
     try:
         inputs = process.validate(request.inputs)
@@ -156,13 +158,12 @@ def wants_async(prefer: str | None) -> bool:
         },
     },
 )
-def execute(
+async def execute(
     process: ProcessDep,
     inputs: Annotated[dict[str, Any], Depends(validated_inputs)],
     executor: ExecutorDep,
     store: StoreDep,
     settings: SettingsDep,
-    response: Response,
     prefer: Annotated[str | None, Header(description="'respond-async' to queue a job")] = None,
     idempotency_key: Annotated[str | None, Header(max_length=255)] = None,
 ):
@@ -176,15 +177,20 @@ def execute(
                 }
             ]
         )
+    # The blocking part of either branch (the law may be read from the
+    # database; a submission is a write) goes to the thread pool, once.
     if process.sync and not wants_async(prefer):
-        return JSONResponse(run_inline(process, inputs, settings, store))
-    record, created = executor.submit(process.id, inputs, idempotency_key=idempotency_key)
-    response.headers["Location"] = job_href(record.id)
+        outputs = await run_in_threadpool(run_inline, process, inputs, settings, store)
+        return JSONResponse(outputs)
+    record, created = await run_in_threadpool(
+        executor.submit, process.id, inputs, idempotency_key=idempotency_key
+    )
+    headers = {"Location": job_href(record.id)}
     if wants_async(prefer):
-        response.headers["Preference-Applied"] = "respond-async"
+        headers["Preference-Applied"] = "respond-async"
     if not created:
-        response.headers["Idempotent-Replayed"] = "true"
-    return status_info(record)
+        headers["Idempotent-Replayed"] = "true"
+    return json_response(status_info(record), 201, headers)
 
 
 def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any:

@@ -1,0 +1,148 @@
+"""Migrations: a database created at revision 0001, with jobs and laws in it, upgraded to head."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+
+from alembic import command
+from floclab.service import db
+from floclab.service.queue import JobStore
+from sqlalchemy import text
+
+
+def _job_row(i: int, process: str, status: str, parent: str | None = None) -> dict:
+    created = dt.datetime(2026, 12, 1, 12, 0, 0) + dt.timedelta(seconds=i)
+    return {
+        "id": f"00000000-0000-0000-0000-{i:012d}",
+        "process": process,
+        "status": status,
+        "inputs": json.dumps({"seed": i}),
+        "outputs": None,
+        "message": None,
+        "progress": 0.0,
+        "parent_id": parent,
+        "idempotency_key": None,
+        "request_hash": "0" * 64,
+        "attempts": 0,
+        "max_attempts": 3,
+        "worker_id": None,
+        "lease_expires": None,
+        "created": created.isoformat(sep=" ", timespec="microseconds"),
+        "started": None,
+        "finished": None,
+        "updated": created.isoformat(sep=" ", timespec="microseconds"),
+    }
+
+
+def _at_0001_with_rows(url: str) -> list[dict]:
+    command.upgrade(db._alembic_config(url), "0001")
+    rows = [_job_row(0, "sweep", "running")]
+    rows += [
+        _job_row(i, "simulate", "accepted" if i % 3 else "failed", rows[0]["id"])
+        for i in (1, 2, 3, 4)
+    ]
+    rows += [_job_row(i, "simulate", "successful") for i in range(5, 12)]
+    rows += [_job_row(12, "fit-law", "successful")]
+    engine = db.make_engine(url)
+    try:
+        with engine.begin() as conn:
+            columns = ", ".join(rows[0])
+            values = ", ".join(f":{k}" for k in rows[0])
+            conn.execute(text(f"INSERT INTO jobs ({columns}) VALUES ({values})"), rows)
+            conn.execute(
+                text(
+                    "INSERT INTO laws (id, name, created, body, source_job_id) "
+                    "VALUES ('fit-1', 'refit', '2026-12-01 13:00:00.000000', '{}', :job)"
+                ),
+                {"job": rows[-1]["id"]},
+            )
+            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0001"
+    finally:
+        engine.dispose()
+    return rows
+
+
+def _indexes(conn, table: str) -> set[str]:
+    return {
+        name
+        for (name,) in conn.execute(
+            text("SELECT name FROM sqlite_master WHERE type = 'index' AND tbl_name = :t"),
+            {"t": table},
+        )
+        if not name.startswith("sqlite_autoindex")
+    }
+
+
+def test_upgrade_from_0001_keeps_rows_and_adds_indexes_and_counts(tmp_path):
+    url = f"sqlite:///{tmp_path / 'old.sqlite'}"
+    rows = _at_0001_with_rows(url)
+    db.migrate(url)  # what the service does at start
+
+    engine = db.make_engine(url)
+    try:
+        with engine.connect() as conn:
+            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0002"
+            assert _indexes(conn, "jobs") == set(db.LIST_INDEXES.values())
+            assert _indexes(conn, "laws") == {"ix_laws_created_id", "ix_laws_source_job_id"}
+            counts = dict(
+                ((p, s), n)
+                for p, s, n in conn.execute(text("SELECT process, status, n FROM job_counts"))
+            )
+    finally:
+        engine.dispose()
+    assert counts == {
+        ("sweep", "running"): 1,
+        ("simulate", "accepted"): 3,
+        ("simulate", "failed"): 1,
+        ("simulate", "successful"): 7,
+        ("fit-law", "successful"): 1,
+    }
+
+    store = JobStore(url)
+    try:
+        # the old rows read back through the new queries, newest first
+        jobs, total = store.list(limit=100)
+        assert total == len(rows) == 13
+        assert [j.id for j in jobs] == [r["id"] for r in reversed(rows)]
+        runs, n_runs = store.list(parent_id=rows[0]["id"], status="accepted")
+        assert n_runs == 3 and {j.id for j in runs} == {rows[i]["id"] for i in (1, 2, 4)}
+        assert store.get_law("fit-1")["source_job_id"] == rows[-1]["id"]
+        # the triggers keep the counts from now on: insert, status change
+        job, _ = store.submit("simulate", {"seed": 99})
+        assert store.list(status="accepted", process="simulate")[1] == 4
+        claimed = store.claim("w1")
+        assert claimed is not None and claimed.id == rows[1]["id"]  # oldest accepted first
+        assert store.counts() == {
+            "accepted": 3,
+            "running": 2,
+            "successful": 8,
+            "failed": 1,
+            "dismissed": 0,
+        }
+        store.dismiss(job.id)
+        assert store.list(status="dismissed")[1] == 1
+    finally:
+        store.close()
+
+
+def test_downgrade_to_0001_and_up_again(tmp_path):
+    url = f"sqlite:///{tmp_path / 'round.sqlite'}"
+    rows = _at_0001_with_rows(url)
+    db.migrate(url)
+    command.downgrade(db._alembic_config(url), "0001")
+    engine = db.make_engine(url)
+    try:
+        with engine.connect() as conn:
+            assert "ix_jobs_status_created" in _indexes(conn, "jobs")
+            tables = {n for (n,) in conn.execute(text("SELECT name FROM sqlite_master"))}
+            assert "job_counts" not in tables and "trg_jobs_count_insert" not in tables
+            assert conn.execute(text("SELECT count(*) FROM jobs")).scalar() == len(rows)
+    finally:
+        engine.dispose()
+    db.migrate(url)
+    store = JobStore(url)
+    try:
+        assert store.counts()["successful"] == 8
+    finally:
+        store.close()
