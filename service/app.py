@@ -20,9 +20,9 @@ from . import __version__, db, problems
 from .api import jobs, landing, laws, processes
 from .api.body_limit import BodySizeLimit, BodyTooLarge, too_large
 from .auth import guard_writes
-from .report import router as report_router
 from .executors import make_executor
 from .queue import IdempotencyConflict, JobNotFound, JobStore, ReservedIdempotencyKey
+from .report import router as report_router
 from .settings import Settings, get_settings
 from .watch import JobWatcher
 

@@ -36,12 +36,15 @@ import hashlib
 import heapq
 import itertools
 import json
+import sqlite3
+import threading
 import uuid
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
 from sqlalchemy import Engine, Select, func, select, tuple_, update
+from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
 
 from . import db
@@ -189,6 +192,184 @@ def _values(value: str | Iterable[str] | None) -> list[str] | None:
     return list(dict.fromkeys([value] if isinstance(value, str) else value))
 
 
+_RECORD_COLUMNS = ", ".join(f.name for f in dataclasses.fields(JobRecord))
+
+
+def _stamp(text: str | None) -> dt.datetime | None:
+    # SQLAlchemy stores naive UTC as 'YYYY-MM-DD HH:MM:SS.ffffff' on SQLite (UTCDateTime)
+    return None if text is None else dt.datetime.fromisoformat(text).replace(tzinfo=dt.UTC)
+
+
+def _stamp_param(value: dt.datetime) -> str:
+    return value.astimezone(dt.UTC).replace(tzinfo=None).isoformat(sep=" ", timespec="microseconds")
+
+
+def _json(text: str | None) -> Any:
+    return None if text is None else json.loads(text)
+
+
+def _row_record(r: tuple) -> JobRecord:
+    return JobRecord(
+        id=r[0],
+        process=r[1],
+        status=r[2],
+        inputs=_json(r[3]),
+        outputs=_json(r[4]),
+        message=r[5],
+        progress=float(r[6] or 0.0),
+        parent_id=r[7],
+        idempotency_key=r[8],
+        attempts=r[9],
+        max_attempts=r[10],
+        worker_id=r[11],
+        lease_expires=_stamp(r[12]),
+        created=_stamp(r[13]),  # type: ignore[arg-type]
+        started=_stamp(r[14]),
+        finished=_stamp(r[15]),
+        updated=_stamp(r[16]),  # type: ignore[arg-type]
+    )
+
+
+class _SQLiteReads:
+    """The job lookups and lists on a SQLite file, through plain sqlite3 connections.
+
+    One read-only connection per thread (the API's thread pool reuses its
+    threads), statements prepared once by sqlite3's statement cache, rows
+    turned into JobRecords directly: a lookup costs about 20 µs of CPU here
+    against 130 µs through SQLAlchemy Core and 300 µs through an ORM
+    session, which is most of a ``GET /jobs/{id}``. The writes stay on
+    SQLAlchemy (BEGIN IMMEDIATE, see :mod:`floclab.service.db`); the column
+    formats read here are the ones its types write (JSON text, naive UTC
+    ISO stamps).
+    """
+
+    def __init__(self, path: str, busy_timeout_ms: int = db.BUSY_TIMEOUT_MS):
+        self.path = path
+        self.busy_timeout_ms = busy_timeout_ms
+        self._local = threading.local()
+        self._all: list[sqlite3.Connection] = []
+        self._lock = threading.Lock()
+        self._trace: Callable[[str], None] | None = None
+
+    def connection(self) -> sqlite3.Connection:
+        conn = getattr(self._local, "conn", None)
+        if conn is None:
+            conn = sqlite3.connect(
+                self.path,
+                timeout=self.busy_timeout_ms / 1000,
+                isolation_level=None,
+                check_same_thread=False,
+            )
+            conn.execute("PRAGMA query_only = ON")
+            conn.set_trace_callback(self._trace)
+            self._local.conn = conn
+            with self._lock:
+                self._all.append(conn)
+        return conn
+
+    def trace(self, callback: Callable[[str], None] | None) -> None:
+        """Call ``callback`` with each statement sent (tests read the query plans)."""
+        self._trace = callback
+        with self._lock:
+            for conn in self._all:
+                conn.set_trace_callback(callback)
+
+    def close(self) -> None:
+        with self._lock:
+            for conn in self._all:
+                conn.close()
+            self._all.clear()
+        self._local = threading.local()
+
+    def get(self, job_id: str) -> JobRecord | None:
+        row = (
+            self.connection()
+            .execute(f"SELECT {_RECORD_COLUMNS} FROM jobs WHERE id = ?", (job_id,))
+            .fetchone()
+        )
+        return _row_record(row) if row is not None else None
+
+    def get_many(self, job_ids: list[str]) -> dict[str, JobRecord]:
+        marks = ", ".join("?" * len(job_ids))
+        rows = self.connection().execute(
+            f"SELECT {_RECORD_COLUMNS} FROM jobs WHERE id IN ({marks})", job_ids
+        )
+        return {r[0]: _row_record(r) for r in rows}
+
+    def page(
+        self,
+        arms: list[tuple[str | None, list[str] | None]],
+        statuses: list[str] | None,
+        processes: list[str] | None,
+        parent_id: str | None,
+        after: Cursor | None,
+        want: int,
+        count: bool,
+    ) -> tuple[list[list[JobRecord]], int | None]:
+        """The ``want`` first jobs of each (status, processes) arm, and the count."""
+        conn = self.connection()
+        conn.execute("BEGIN")  # one snapshot for the ranges and the count
+        try:
+            ranges = []
+            for status, arm_processes in arms:
+                where, params = _where(status, arm_processes, parent_id, after)
+                if statuses is not None and status is None:
+                    where.append(f"status IN ({', '.join('?' * len(statuses))})")
+                    params += statuses
+                sql = f"SELECT {_RECORD_COLUMNS} FROM jobs"
+                if where:
+                    sql += " WHERE " + " AND ".join(where)
+                sql += " ORDER BY created DESC, id DESC LIMIT ?"
+                ranges.append([_row_record(r) for r in conn.execute(sql, [*params, want])])
+            total = self._count(conn, statuses, processes, parent_id) if count else None
+        finally:
+            conn.execute("COMMIT")
+        return ranges, total
+
+    @staticmethod
+    def _count(conn, statuses, processes, parent_id) -> int:
+        where, params = [], []
+        for column, values in (("status", statuses), ("process", processes)):
+            if values is not None:
+                where.append(f"{column} IN ({', '.join('?' * len(values))})")
+                params += values
+        if parent_id is None:
+            sql = "SELECT coalesce(sum(n), 0) FROM job_counts"
+        else:
+            sql = "SELECT count(*) FROM jobs"
+            where.append("parent_id = ?")
+            params.append(parent_id)
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        return int(conn.execute(sql, params).fetchone()[0])
+
+
+def _where(
+    status: str | None, processes: list[str] | None, parent_id: str | None, after: Cursor | None
+) -> tuple[list[str], list[Any]]:
+    where: list[str] = []
+    params: list[Any] = []
+    if status is not None:
+        where.append("status = ?")
+        params.append(status)
+    if processes is not None:
+        # with a parent the runs are filtered, not looked up by process: the
+        # unary + keeps SQLite from choosing the process index over the parent's
+        column = "+process" if parent_id is not None else "process"
+        if len(processes) == 1:
+            where.append(f"{column} = ?")
+        else:
+            where.append(f"{column} IN ({', '.join('?' * len(processes))})")
+        params += processes
+    if parent_id is not None:
+        where.append("parent_id = ?")
+        params.append(parent_id)
+    if after is not None:
+        where.append("(created, id) < (?, ?)")
+        params += [_stamp_param(after.created), after.id]
+    return where, params
+
+
 def _record(job: Job) -> JobRecord:
     return JobRecord(
         id=job.id,
@@ -248,6 +429,10 @@ class JobStore:
         else:
             self.engine = db.make_engine(str(engine_or_url))
         self._writer = db.writer(self.engine)
+        url = make_url(str(self.engine.url))
+        on_file = url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:")
+        #: the fast read path (SQLite files); None: reads go through SQLAlchemy
+        self._reads: _SQLiteReads | None = _SQLiteReads(url.database) if on_file else None
         self.lease_seconds = float(lease_seconds)
         self.max_attempts = int(max_attempts)
 
@@ -262,6 +447,8 @@ class JobStore:
         )
 
     def close(self) -> None:
+        if self._reads is not None:
+            self._reads.close()
         self.engine.dispose()
 
     # ------------------------------------------------------------ sessions
@@ -331,6 +518,8 @@ class JobStore:
     # -------------------------------------------------------------- reads
     def get(self, job_id: str) -> JobRecord | None:
         """The job, or None when there is no such job."""
+        if self._reads is not None:
+            return self._reads.get(job_id)
         with self._read() as s:
             job = s.get(Job, job_id)
             return _record(job) if job is not None else None
@@ -340,6 +529,8 @@ class JobStore:
         ids = list(job_ids)
         if not ids:
             return {}
+        if self._reads is not None:
+            return self._reads.get_many(ids)
         with self._read() as s:
             return {j.id: _record(j) for j in s.scalars(select(Job).where(Job.id.in_(ids)))}
 
@@ -385,22 +576,37 @@ class JobStore:
         by_index = processes if parent_id is None else None  # with a parent: a plain filter
         arms = list(itertools.product(statuses or [None], by_index or [None]))
         want = offset + limit + 1
-        with self._read() as s:
-            if len(arms) <= MAX_LIST_ARMS:
-                queries = [
-                    self._list_query(st, [pr] if pr else None, parent_id, processes, after)
-                    for st, pr in arms
+        if len(arms) > MAX_LIST_ARMS:  # a pathological filter list: correct, not flat
+            arms = [(None, processes if parent_id is None else None)]
+        else:
+            arms = [(st, [pr] if pr else None) for st, pr in arms]
+        ranges: list[list[JobRecord]]
+        if self._reads is not None:
+            if parent_id is not None and processes is not None:
+                arms = [(st, processes) for st, _ in arms]  # a plain filter on the runs
+            ranges, total = self._reads.page(
+                arms, statuses, processes, parent_id, after, want, count
+            )
+        else:
+            with self._read() as s:
+                ranges = [
+                    [
+                        _record(j)
+                        for j in s.scalars(
+                            self._list_query(st, prs, parent_id, processes, after, statuses).limit(
+                                want
+                            )
+                        )
+                    ]
+                    for st, prs in arms
                 ]
-            else:  # a pathological filter list: correct, not flat
-                queries = [self._list_query(None, processes, parent_id, processes, after, statuses)]
-            ranges = [s.scalars(q.limit(want)).all() for q in queries]
-            merged = heapq.merge(*ranges, key=lambda j: (j.created, j.id), reverse=True)
-            rows = list(itertools.islice(merged, offset, want))
-            total = self._count(s, statuses, processes, parent_id) if count else None
+                total = self._count(s, statuses, processes, parent_id) if count else None
+        merged = heapq.merge(*ranges, key=lambda j: (j.created, j.id), reverse=True)
+        rows = list(itertools.islice(merged, offset, want))
         more = len(rows) > limit
         rows = rows[:limit]
         cursor = Cursor(rows[-1].created, rows[-1].id) if more and rows else None
-        return JobPage([_record(j) for j in rows], total, cursor)
+        return JobPage(rows, total, cursor)
 
     @staticmethod
     def _list_query(
@@ -414,7 +620,7 @@ class JobStore:
         query = select(Job)
         if status is not None:
             query = query.where(Job.status == status)
-        if statuses is not None:
+        if statuses is not None and status is None:
             query = query.where(Job.status.in_(statuses))
         if parent_id is not None:
             query = query.where(Job.parent_id == parent_id)

@@ -36,28 +36,40 @@ def filled(tmp_path_factory):
     return url, sweep
 
 
-@pytest.fixture()
-def store(filled):
+@pytest.fixture(params=["sqlite3 reads", "sqlalchemy reads"])
+def store(filled, request):
+    """The store with its fast SQLite read path, and without it (any other database)."""
     store = JobStore(filled[0])
+    if request.param == "sqlalchemy reads":
+        store._reads.close()
+        store._reads = None
     yield store
     store.close()
 
 
 class Statements:
-    """The SELECTs a store sends, with their parameters."""
+    """The SELECTs a store sends (through SQLAlchemy or its sqlite3 read path)."""
 
-    def __init__(self, engine):
+    def __init__(self, store):
         self.seen: list[tuple[str, tuple]] = []
-        self.engine = engine
-        event.listen(engine, "before_cursor_execute", self._log)
+        self.store = store
+        event.listen(store.engine, "before_cursor_execute", self._log)
+        if store._reads is not None:
+            store._reads.trace(self._raw)
 
     def _log(self, conn, cursor, statement, parameters, context, executemany):
         if statement.lstrip().upper().startswith("SELECT"):
             self.seen.append((statement, parameters))
 
+    def _raw(self, statement: str) -> None:  # sqlite3 gives it with the values expanded
+        if statement.lstrip().upper().startswith("SELECT"):
+            self.seen.append((statement, ()))
+
     def plans(self) -> list[tuple[str, list[str]]]:
-        event.remove(self.engine, "before_cursor_execute", self._log)
-        with self.engine.connect() as conn:
+        event.remove(self.store.engine, "before_cursor_execute", self._log)
+        if self.store._reads is not None:
+            self.store._reads.trace(None)
+        with self.store.engine.connect() as conn:
             return [
                 (
                     sql,
@@ -99,7 +111,7 @@ def test_every_job_list_reads_its_index_without_sorting(store, filled, filters, 
         kwargs["parent_id"] = filled[1]
     first = store.page(**kwargs, limit=5)
     assert len(first.jobs) == 5 and first.next is not None
-    statements = Statements(store.engine)
+    statements = Statements(store)
     page = store.page(**kwargs, limit=5, after=first.next if with_cursor else None)
     plans = statements.plans()
     lists = [(sql, plan) for sql, plan in plans if "ORDER BY" in sql]
@@ -113,7 +125,7 @@ def test_every_job_list_reads_its_index_without_sorting(store, filled, filters, 
 
 
 def test_the_other_queries_of_the_queue_use_indexes(store, filled):
-    statements = Statements(store.engine)
+    statements = Statements(store)
     store.children(filled[1])
     store.counts()
     store.list_laws()
@@ -125,7 +137,7 @@ def test_the_other_queries_of_the_queue_use_indexes(store, filled):
         assert_flat(plan, sql)
 
 
-def test_number_matched_equals_a_count_of_the_rows(store, filled):
+def test_number_matched_equals_a_count_of_the_rows(store, filled):  # both read paths
     with store.engine.connect() as conn:
 
         def count(where: str, **params) -> int:
@@ -156,10 +168,14 @@ def _all_pages(store, limit: int, between=None, **filters) -> list[str]:
             between()
 
 
-def test_keyset_pages_neither_repeat_nor_miss_while_jobs_are_inserted(tmp_path):
+@pytest.mark.parametrize("fast", [True, False], ids=["sqlite3 reads", "sqlalchemy reads"])
+def test_keyset_pages_neither_repeat_nor_miss_while_jobs_are_inserted(tmp_path, fast):
     url = f"sqlite:///{tmp_path / 'pages.sqlite'}"
     db.migrate(url)
     store = JobStore(url)
+    if not fast:
+        store._reads.close()
+        store._reads = None
     try:
         for i in range(40):
             store.submit("simulate" if i % 3 else "predict", {"seed": i})

@@ -36,15 +36,17 @@ def store(tmp_path):
     store.close()
 
 
-def count_statements(engine) -> list[str]:
-    """The SELECTs sent through ``engine`` from now on."""
+def count_statements(store) -> list[str]:
+    """The SELECTs the store sends from now on (SQLAlchemy's and its sqlite3 reads)."""
     seen: list[str] = []
 
     def log(conn, cursor, statement, *args) -> None:
         if statement.lstrip().upper().startswith("SELECT"):
             seen.append(statement)
 
-    event.listen(engine, "before_cursor_execute", log)
+    event.listen(store.engine, "before_cursor_execute", log)
+    assert store._reads is not None
+    store._reads.trace(lambda sql: seen.append(sql) if sql.startswith("SELECT") else None)
     return seen
 
 
@@ -54,12 +56,15 @@ def test_followers_of_an_unchanged_job_send_no_queries(store):
 
     async def scenario():
         watcher = JobWatcher(store)
-        seen = count_statements(store.engine)
+        seen = count_statements(store)
         waits = [
             asyncio.create_task(watcher.wait(job, timeout=5, interval=TICK))
             for _ in range(FOLLOWERS)
         ]
-        await asyncio.sleep(0.2)  # a first tick reads the jobs once (the version is new)
+        for _ in range(200):  # a first tick reads the jobs once (the version is new)
+            if watcher.ticks >= 2:
+                break
+            await asyncio.sleep(0.05)
         reads_after_first_tick = len(seen)
         ticks_before = watcher.ticks
         await asyncio.sleep(1.0)  # about 20 ticks, nothing changes
@@ -74,7 +79,7 @@ def test_followers_of_an_unchanged_job_send_no_queries(store):
 
     first, idle_ticks, idle_statements, fresh, watcher = asyncio.run(scenario())
     other.close()
-    assert first <= 1  # at most one read of the followed jobs, for all followers together
+    assert first == 1  # one read of the followed jobs for all followers together
     assert idle_ticks >= 5  # the poller was ticking...
     assert idle_statements == 0  # ...without reading the database
     assert all(r.status == "running" and r.worker_id == "worker-1" for r in fresh)
