@@ -192,7 +192,8 @@ def _values(value: str | Iterable[str] | None) -> list[str] | None:
     return list(dict.fromkeys([value] if isinstance(value, str) else value))
 
 
-_RECORD_COLUMNS = ", ".join(f.name for f in dataclasses.fields(JobRecord))
+_RECORD_FIELDS = [f.name for f in dataclasses.fields(JobRecord)]
+_RECORD_COLUMNS = ", ".join(_RECORD_FIELDS)
 
 
 def _stamp(text: str | None) -> dt.datetime | None:
@@ -484,17 +485,43 @@ class JobStore:
         if idempotency_key is not None and idempotency_key.startswith(CHILD_KEY_PREFIX):
             raise ReservedIdempotencyKey(idempotency_key)
         digest = request_hash(process, inputs, parent_id)
-        with self._write() as s:
+        # SQLAlchemy Core, not the ORM: a submission is one INSERT, and the
+        # unit of work would cost twice the transaction itself.
+        table = Job.__table__
+        with self._writer.begin() as conn:
             if idempotency_key is not None:
-                existing = s.scalar(select(Job).where(Job.idempotency_key == idempotency_key))
+                existing = (
+                    conn.execute(select(table).where(table.c.idempotency_key == idempotency_key))
+                    .mappings()
+                    .first()
+                )
                 if existing is not None:
-                    if existing.request_hash != digest:
-                        raise IdempotencyConflict(idempotency_key, existing.id)
-                    return _record(existing), False
-            job = self._new_job(process, inputs, digest, idempotency_key, parent_id, max_attempts)
-            s.add(job)
-            s.flush()
-            return _record(job), True
+                    if existing["request_hash"] != digest:
+                        raise IdempotencyConflict(idempotency_key, existing["id"])
+                    return JobRecord(**{k: existing[k] for k in _RECORD_FIELDS}), False
+            now = utcnow()
+            values = {
+                "id": str(uuid.uuid4()),
+                "process": process,
+                "status": ACCEPTED,
+                "inputs": inputs,
+                "outputs": None,
+                "message": "queued",
+                "progress": 0.0,
+                "parent_id": parent_id,
+                "idempotency_key": idempotency_key,
+                "request_hash": digest,
+                "attempts": 0,
+                "max_attempts": max_attempts or self.max_attempts,
+                "worker_id": None,
+                "lease_expires": None,
+                "created": now,
+                "started": None,
+                "finished": None,
+                "updated": now,
+            }
+            conn.execute(table.insert(), values)
+        return JobRecord(**{k: values[k] for k in _RECORD_FIELDS}), True
 
     def _new_job(self, process, inputs, digest, key, parent_id, max_attempts) -> Job:
         now = utcnow()

@@ -57,9 +57,9 @@ async def get_process(
 
 
 async def get_job(
-    job_id: Annotated[str, Path(description="job identifier")], store: StoreDep
+    job_id: Annotated[str, Path(description="job identifier")], request: Request
 ) -> JobRecord:
-    record = await run_in_threadpool(store.get, job_id)
+    record = await run_in_threadpool(request.app.state.store.get, job_id)
     if record is None:
         raise problems.no_such_job(job_id)
     return record

@@ -13,15 +13,16 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Header
+from fastapi import APIRouter, Depends, Header, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import JSONResponse
+from fastapi.responses import Response
 from pydantic import ValidationError
+from pydantic_core import to_json
 
 from .. import problems
 from ..processes import PROCESSES, LimitError, Process, check_limits, execute_inline
 from ..queue import CHILD_KEY_PREFIX
-from .deps import ExecutorDep, ProcessDep, SettingsDep, StoreDep
+from .deps import ProcessDep
 from .jobs import json_response, status_info
 from .links import job_href, process_links
 from .models import (
@@ -109,7 +110,7 @@ async def describe_process(process: ProcessDep) -> ProcessDescription:
 
 
 async def validated_inputs(
-    process: ProcessDep, request: ExecuteRequest, settings: SettingsDep
+    process: ProcessDep, request: ExecuteRequest, http: Request
 ) -> dict[str, Any]:
     """The request's inputs parsed by the process's model and checked against the limits.
 
@@ -125,7 +126,7 @@ async def validated_inputs(
             [{**e, "loc": ("inputs", *e["loc"])} for e in exc.errors()]
         ) from None
     try:
-        check_limits(process.id, inputs, settings)
+        check_limits(process.id, inputs, http.app.state.settings)
     except LimitError:
         raise
     except (ValueError, ArithmeticError) as exc:  # e.g. a sweep point whose scene is impossible
@@ -161,9 +162,7 @@ def wants_async(prefer: str | None) -> bool:
 async def execute(
     process: ProcessDep,
     inputs: Annotated[dict[str, Any], Depends(validated_inputs)],
-    executor: ExecutorDep,
-    store: StoreDep,
-    settings: SettingsDep,
+    request: Request,
     prefer: Annotated[str | None, Header(description="'respond-async' to queue a job")] = None,
     idempotency_key: Annotated[str | None, Header(max_length=255)] = None,
 ):
@@ -177,11 +176,21 @@ async def execute(
                 }
             ]
         )
-    # The blocking part of either branch (the law may be read from the
-    # database; a submission is a write) goes to the thread pool, once.
+    # The app's parts come from app.state rather than three more
+    # dependencies: FastAPI's dependency solving is a good part of a small
+    # request's CPU. Blocking work (a stored law read from the database, a
+    # submission's write) goes to the thread pool, once; predict with the
+    # paper's law is CPU only (~0.3 ms) and runs here: a thread hop would
+    # cost a third of it.
+    state = request.app.state
+    settings, store, executor = state.settings, state.store, state.executor
     if process.sync and not wants_async(prefer):
-        outputs = await run_in_threadpool(run_inline, process, inputs, settings, store)
-        return JSONResponse(outputs)
+        if _reads_nothing(process, inputs):
+            outputs = run_inline(process, inputs, settings, None)
+        else:
+            outputs = await run_in_threadpool(run_inline, process, inputs, settings, store)
+        # outputs are JSON-safe; non-finite floats become null as in stored results
+        return Response(to_json(outputs, inf_nan_mode="null"), media_type="application/json")
     record, created = await run_in_threadpool(
         executor.submit, process.id, inputs, idempotency_key=idempotency_key
     )
@@ -191,6 +200,11 @@ async def execute(
     if not created:
         headers["Idempotent-Replayed"] = "true"
     return json_response(status_info(record), 201, headers)
+
+
+def _reads_nothing(process: Process, inputs: dict[str, Any]) -> bool:
+    """A synchronous run that touches neither the database nor files."""
+    return process.id == "predict" and inputs.get("law", "paper") == "paper"
 
 
 def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any:

@@ -61,7 +61,7 @@ def test_writes_begin_immediate(store):
             seen.append(statement)
 
     store.submit("simulate", {"N": 3})
-    store.get("nope")
+    store.counts()  # a read through SQLAlchemy (lookups and lists use plain sqlite3 reads)
     assert seen == ["BEGIN IMMEDIATE", "BEGIN DEFERRED"]
 
 
