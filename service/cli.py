@@ -25,7 +25,7 @@ BENCHES = {
     "laws": ("floclab.engine.bench_laws", "law evaluation and calibration wall times"),
     "api": (
         "floclab.service.bench_api",
-        "predict throughput/latency and queue start time of a running service",
+        "server CPU per request, req/s and latency of the API under wrk (empty and 100 000 jobs)",
     ),
 }
 
