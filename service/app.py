@@ -7,22 +7,23 @@ worker processes; none with ``workers=0``, e.g. in tests that only exercise
 HTTP); at shutdown it stops the workers (their running jobs go back to the queue) and
 closes the store. Follow a request from here: ``api/processes.py`` queues
 a job in ``queue.py`` through ``executors.py``, a worker of ``workers.py`` claims it and runs
-``processes.py``, which calls the engine.
+``processes/`` (one module per process), which calls the engine. Errors
+become problem+json in one place, ``problems.py``.
 """
 
 from __future__ import annotations
 
 from contextlib import asynccontextmanager
 
-from fastapi import Depends, FastAPI, Request
+from fastapi import Depends, FastAPI
 
 from . import __version__, db, problems
 from .api import jobs, landing, laws, processes
-from .api.body_limit import BodySizeLimit, BodyTooLarge, too_large
+from .api.body_limit import BodySizeLimit
 from .auth import guard_writes
-from .report import router as report_router
 from .executors import make_executor
-from .queue import IdempotencyConflict, JobNotFound, JobStore, ReservedIdempotencyKey
+from .queue import JobStore
+from .report import router as report_router
 from .settings import Settings, get_settings
 
 
@@ -50,7 +51,7 @@ def _ensure_paper_law(store: JobStore) -> None:
     from floclab.engine.laws import paper_law
 
     law = paper_law()
-    store.ensure_law(PAPER_LAW_ID, "Zhao et al. (2020), eqs. 3.2-3.5", law.model_dump(mode="json"))
+    store.laws.ensure(PAPER_LAW_ID, "Zhao et al. (2020), eqs. 3.2-3.5", law.model_dump(mode="json"))
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -69,29 +70,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.executor = None
 
     problems.install(app)
-
-    @app.exception_handler(JobNotFound)
-    async def _job_not_found(request: Request, exc: JobNotFound):
-        return problems.response(problems.no_such_job(exc.job_id), request.url.path)
-
-    @app.exception_handler(IdempotencyConflict)
-    async def _conflict(request: Request, exc: IdempotencyConflict):
-        problem = problems.Problem(
-            409, "Idempotency-Key reused", str(exc), type="/problems/idempotency-conflict"
-        )
-        return problems.response(problem, request.url.path)
-
-    @app.exception_handler(ReservedIdempotencyKey)
-    async def _reserved_key(request: Request, exc: ReservedIdempotencyKey):
-        problem = problems.invalid_input(
-            [{"loc": ("header", "idempotency-key"), "msg": str(exc), "type": "value_error"}]
-        )
-        return problems.response(problem, request.url.path)
-
-    @app.exception_handler(BodyTooLarge)
-    async def _too_large(request: Request, exc: BodyTooLarge):
-        return problems.response(too_large(exc.limit, exc.received), request.url.path)
-
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
     for module in (landing, processes, jobs, laws):
         app.include_router(module.router)

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-#: modules that add sub-commands with ``register(subparsers)``, when installed
+#: modules that add sub-commands with ``register(subparsers)``
 REGISTRARS = ("floclab.engine.cli", "floclab.engine.cli_analysis")
 #: ``floclab bench <name>``: module with ``add_arguments(parser)`` and ``main(args)``
 BENCHES = {
@@ -28,16 +28,6 @@ BENCHES = {
         "predict throughput/latency and queue start time of a running service",
     ),
 }
-
-
-def _optional_module(name: str):
-    """The module, or None when it (not something it imports) is not installed yet."""
-    try:
-        return importlib.import_module(name)
-    except ModuleNotFoundError as exc:
-        if exc.name == name:
-            return None
-        raise
 
 
 # ------------------------------------------------------------------ serve
@@ -194,13 +184,7 @@ def _add_bench(sub) -> None:
     which = bench.add_subparsers(dest="bench", required=True, metavar="{" + ",".join(BENCHES) + "}")
     for name, (module_name, help_text) in BENCHES.items():
         parser = which.add_parser(name, help=help_text)
-        module = _optional_module(module_name)
-        if module is None:
-            parser.set_defaults(
-                func=lambda a, m=module_name: sys.exit(f"floclab: {m} is not installed")
-            )
-            continue
-        module.add_arguments(parser)
+        importlib.import_module(module_name).add_arguments(parser)
         parser.set_defaults(func=_bench)
 
 
@@ -212,9 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in REGISTRARS:
-        module = _optional_module(name)
-        if module is not None:
-            module.register(sub)
+        importlib.import_module(name).register(sub)
 
     serve = sub.add_parser("serve", help="start the service (API and local workers)")
     serve.add_argument("--host", help="bind address (default 127.0.0.1, $FLOCLAB_HOST)")

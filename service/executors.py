@@ -257,27 +257,12 @@ class DaskExecutor(Executor):
         return {"kind": "dask", "scheduler": scheduler, "workers": workers, "jobs": jobs}
 
 
-class InlineExecutor(Executor):
-    """No workers (``workers = 0``): jobs stay queued until some pool runs them.
-
-    Useful for an API-only instance and for tests of the HTTP layer.
-    """
-
-    def start(self) -> InlineExecutor:
-        return self
-
-    def shutdown(self, timeout: float = 10.0) -> None:
-        pass
-
-    def info(self) -> dict:
-        return {"kind": "none", "workers": []}
-
-
 def make_executor(settings: Settings, store: JobStore) -> Executor:
     """The executor the settings ask for: Dask when ``executor == "dask"``, else
-    local processes (none when ``workers`` is 0)."""
+    local processes. With ``workers = 0`` (an API-only instance, tests of the
+    HTTP layer) the local pool starts no worker: jobs stay queued until some
+    pool runs them, and its supervisor still queues again the jobs of workers
+    that stopped renewing their lease."""
     if settings.executor == "dask":
         return DaskExecutor(settings, store)
-    if settings.workers == 0:
-        return InlineExecutor(settings, store)
     return LocalExecutor(settings, store)

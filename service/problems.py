@@ -1,10 +1,13 @@
 """RFC 9457 problem details: every error the API returns is ``application/problem+json``.
 
 A route never builds an error response itself; it raises :class:`Problem`
-(or one of the named helpers below) and the handlers installed by
-:func:`install` turn it, FastAPI's request validation errors, the back
-half's :class:`~floclab.service.processes.LimitError` and any unexpected
-exception into a problem document::
+(or one of the named helpers below) or lets a domain exception through, and
+the handler installed by :func:`install` turns it into a problem document
+through the one table :data:`MAPPING` (FastAPI's request validation errors,
+HTTP errors, an oversized body, the processes'
+:class:`~floclab.service.processes.LimitError`, the job store's
+:class:`~floclab.service.queue.JobNotFound`, idempotency conflicts and
+reserved keys; anything else is a 500)::
 
     {"type": ".../no-such-job", "title": "No such job", "status": 404,
      "detail": "there is no job 'abc'", "instance": "/jobs/abc"}
@@ -19,13 +22,17 @@ OGC API - Processes exceptions are used where the standard names one.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from .processes.base import LimitError
+from .queue import IdempotencyConflict, JobNotFound, ReservedIdempotencyKey
 
 log = logging.getLogger(__name__)
 
@@ -153,45 +160,96 @@ def response(problem: Problem, instance: str | None = None) -> JSONResponse:
     )
 
 
-def _limit_problem(exc) -> Problem:
-    """A LimitError (a job larger than the configured limits) as a 413 naming the
-    limit, the value asked and the maximum, like an oversized body."""
+def bad_inputs(message: str) -> Problem:
+    """A 422 for inputs that are well-formed but cannot be run (e.g. a sweep point
+    whose scene is impossible, a law that cannot be evaluated there)."""
+    return invalid_input([{"loc": ("inputs",), "msg": message, "type": "value_error"}])
+
+
+class BodyTooLarge(HTTPException):
+    """Raised from ``receive`` when a streamed body crosses the upload limit.
+
+    A FastAPI HTTPException so that FastAPI re-raises it untouched while it
+    reads the body (any other exception becomes a 400 there).
+    """
+
+    def __init__(self, limit: int, received: int):
+        super().__init__(413, f"the request body is larger than the limit of {limit} bytes")
+        self.limit = limit
+        self.received = received
+
+
+def body_too_large(limit: int, value: int) -> Problem:
+    """The 413 of an oversized body; ``value`` is the declared Content-Length, or
+    for a body without one the bytes received when it crossed the limit (a lower bound)."""
+    return limit_exceeded(
+        413,
+        f"the request body ({value} bytes or more) is larger than the limit of {limit} bytes "
+        "(FLOCLAB_MAX_UPLOAD_BYTES)",
+        {"name": "max_upload_bytes", "value": value, "maximum": limit},
+    )
+
+
+# ----------------------------------------------- exceptions -> problems
+def _limit(exc: LimitError) -> Problem:
+    """A job larger than the configured limits: a 413 naming the limit, the value
+    asked and the maximum, like an oversized body."""
     limit = {"name": exc.limit, "value": exc.value, "maximum": exc.maximum}
     return limit_exceeded(
         413, f"{exc}; ask the operator to raise FLOCLAB_{exc.limit.upper()}", limit
     )
 
 
+def _conflict(exc: IdempotencyConflict) -> Problem:
+    return Problem(409, "Idempotency-Key reused", str(exc), type="/problems/idempotency-conflict")
+
+
+def _reserved_key(exc: ReservedIdempotencyKey) -> Problem:
+    return invalid_input(
+        [{"loc": ("header", "idempotency-key"), "msg": str(exc), "type": "value_error"}]
+    )
+
+
+def _http(exc: StarletteHTTPException) -> Problem:
+    titles = {404: "Not found", 405: "Method not allowed", 401: "Unauthorized"}
+    return Problem(
+        exc.status_code,
+        titles.get(exc.status_code, "HTTP error"),
+        str(exc.detail) if exc.detail else None,
+        headers=dict(exc.headers or {}),
+    )
+
+
+#: The one mapping of exceptions to problems; the most specific class of an
+#: exception decides (BodyTooLarge before HTTPException). Anything else is a 500.
+MAPPING: dict[type[Exception], Callable[[Any], Problem]] = {
+    Problem: lambda exc: exc,
+    RequestValidationError: lambda exc: invalid_input(list(exc.errors())),
+    BodyTooLarge: lambda exc: body_too_large(exc.limit, exc.received),
+    StarletteHTTPException: _http,
+    LimitError: _limit,
+    JobNotFound: lambda exc: no_such_job(exc.job_id),
+    IdempotencyConflict: _conflict,
+    ReservedIdempotencyKey: _reserved_key,
+}
+
+
+def from_exception(exc: Exception) -> Problem:
+    """The problem document an exception answers with (a 500 when it is unexpected)."""
+    for cls in type(exc).__mro__:
+        convert = MAPPING.get(cls)
+        if convert is not None:
+            return convert(exc)
+    return Problem(500, "Internal server error", f"{type(exc).__name__}: {exc}")
+
+
 def install(app: FastAPI) -> None:
-    """Register the handlers that turn every error into problem+json."""
+    """Register the handler that turns every error into problem+json (see MAPPING)."""
 
-    @app.exception_handler(Problem)
-    async def _problem(request: Request, exc: Problem):
-        return response(exc, request.url.path)
+    async def handler(request: Request, exc: Exception) -> JSONResponse:
+        if not any(cls in MAPPING for cls in type(exc).__mro__):
+            log.exception("unhandled error on %s %s", request.method, request.url.path)
+        return response(from_exception(exc), request.url.path)
 
-    @app.exception_handler(RequestValidationError)
-    async def _validation(request: Request, exc: RequestValidationError):
-        return response(invalid_input(list(exc.errors())), request.url.path)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, exc: StarletteHTTPException):
-        titles = {404: "Not found", 405: "Method not allowed", 401: "Unauthorized"}
-        problem = Problem(
-            exc.status_code,
-            titles.get(exc.status_code, "HTTP error"),
-            str(exc.detail) if exc.detail else None,
-            headers=dict(exc.headers or {}),
-        )
-        return response(problem, request.url.path)
-
-    from .processes import LimitError
-
-    @app.exception_handler(LimitError)
-    async def _limit(request: Request, exc: LimitError):
-        return response(_limit_problem(exc), request.url.path)
-
-    @app.exception_handler(Exception)
-    async def _unexpected(request: Request, exc: Exception):
-        log.exception("unhandled error on %s %s", request.method, request.url.path)
-        problem = Problem(500, "Internal server error", f"{type(exc).__name__}: {exc}")
-        return response(problem, request.url.path)
+    for cls in (*MAPPING, Exception):
+        app.add_exception_handler(cls, handler)

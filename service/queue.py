@@ -22,8 +22,9 @@ the child jobs and releases the parent in the same transaction. From then
 on the parent's progress and status are derived from its children each time
 one of them changes (:meth:`JobStore._refresh_parent`).
 
-All methods return plain :class:`JobRecord` dataclasses (or dicts for laws),
-never live ORM objects, so callers cannot lazily hit a closed session.
+All methods return plain :class:`JobRecord` dataclasses, never live ORM
+objects, so callers cannot lazily hit a closed session. The laws live beside
+the jobs in :class:`~floclab.service.law_store.LawStore` (``store.laws``).
 """
 
 from __future__ import annotations
@@ -41,7 +42,8 @@ from sqlalchemy import Engine, func, select, update
 from sqlalchemy.orm import Session
 
 from . import db
-from .db import ACCEPTED, DISMISSED, FAILED, RUNNING, SUCCESSFUL, TERMINAL, Job, Law, utcnow
+from .db import ACCEPTED, DISMISSED, FAILED, RUNNING, SUCCESSFUL, TERMINAL, Job, utcnow
+from .law_store import LawStore, ensure_in
 
 
 class JobNotFound(KeyError):
@@ -146,16 +148,6 @@ def _record(job: Job) -> JobRecord:
     )
 
 
-def _law_dict(law: Law) -> dict[str, Any]:
-    return {
-        "id": law.id,
-        "name": law.name,
-        "created": law.created.isoformat(),
-        "body": law.body,
-        "source_job_id": law.source_job_id,
-    }
-
-
 def request_hash(process: str, inputs: dict, parent_id: str | None = None) -> str:
     """Stable hash of a request, to tell a retry from a different request."""
     blob = json.dumps([process, inputs, parent_id], sort_keys=True, separators=(",", ":"))
@@ -163,7 +155,7 @@ def request_hash(process: str, inputs: dict, parent_id: str | None = None) -> st
 
 
 class JobStore:
-    """Jobs and laws in a SQL database (SQLite by default).
+    """Jobs in a SQL database (SQLite by default); ``laws``: the laws of the same database.
 
     ``engine_or_url``: an SQLAlchemy Engine from :func:`db.make_engine`, or a
     URL (an engine is made; the schema must exist: see :func:`db.migrate`).
@@ -183,6 +175,8 @@ class JobStore:
         else:
             self.engine = db.make_engine(str(engine_or_url))
         self._writer = db.writer(self.engine)
+        #: the laws, in the same database (:mod:`floclab.service.law_store`)
+        self.laws = LawStore(self.engine)
         self.lease_seconds = float(lease_seconds)
         self.max_attempts = int(max_attempts)
 
@@ -437,7 +431,7 @@ class JobStore:
                 return False
             now = utcnow()
             for law in laws:
-                self._ensure_law(s, law["id"], law["name"], law["body"], law.get("source_job_id"))
+                ensure_in(s, law["id"], law["name"], law["body"], law.get("source_job_id"))
             job.status = status
             job.outputs = outputs
             job.message = message
@@ -618,53 +612,3 @@ class JobStore:
             parent.status = SUCCESSFUL if (by_status[SUCCESSFUL] > 0 or n == 0) else FAILED
             parent.finished = now
             parent.progress = 100.0 if parent.status == SUCCESSFUL else parent.progress
-
-    # --------------------------------------------------------------- laws
-    def add_law(
-        self,
-        name: str,
-        body: dict,
-        *,
-        source_job_id: str | None = None,
-        law_id: str | None = None,
-    ) -> dict[str, Any]:
-        """Store a law; ``law_id`` defaults to a new uuid. Returns it as a dict."""
-        with self._write() as s:
-            law = Law(
-                id=law_id or str(uuid.uuid4()),
-                name=name,
-                created=utcnow(),
-                body=body,
-                source_job_id=source_job_id,
-            )
-            s.add(law)
-            s.flush()
-            return _law_dict(law)
-
-    def ensure_law(
-        self, law_id: str, name: str, body: dict, *, source_job_id: str | None = None
-    ) -> dict[str, Any]:
-        """Insert the law with this id unless it exists (e.g. the paper's law at start)."""
-        with self._write() as s:
-            return _law_dict(self._ensure_law(s, law_id, name, body, source_job_id))
-
-    @staticmethod
-    def _ensure_law(s: Session, law_id, name, body, source_job_id=None) -> Law:
-        law = s.get(Law, law_id)
-        if law is None:
-            law = Law(
-                id=law_id, name=name, created=utcnow(), body=body, source_job_id=source_job_id
-            )
-            s.add(law)
-            s.flush()
-        return law
-
-    def list_laws(self) -> list[dict[str, Any]]:
-        """All laws, oldest first."""
-        with self._read() as s:
-            return [_law_dict(law) for law in s.scalars(select(Law).order_by(Law.created, Law.id))]
-
-    def get_law(self, law_id: str) -> dict[str, Any] | None:
-        with self._read() as s:
-            law = s.get(Law, law_id)
-            return _law_dict(law) if law is not None else None

@@ -52,7 +52,7 @@ class Settings(BaseSettings):
     supervisor_seconds: float = Field(1.0, gt=0, description="supervisor loop period")
     poll_seconds: float = Field(0.25, gt=0, description="idle workers look for work this often")
 
-    # size limits (checked by processes.check_limits before a job is queued)
+    # size limits (checked by each process's limits hook before a job is queued)
     max_particles: int = Field(2000, ge=1)
     max_steps: int = Field(50_000_000, ge=1)
     max_sweep_runs: int = Field(1000, ge=1)
@@ -75,14 +75,6 @@ class Settings(BaseSettings):
         if self.database_url is None:
             self.database_url = f"sqlite:///{Path(self.data_dir).resolve() / 'floclab.sqlite'}"
         return self
-
-    @property
-    def trajectories_dir(self) -> Path:
-        return Path(self.data_dir) / "trajectories"
-
-    @property
-    def plots_dir(self) -> Path:
-        return Path(self.data_dir) / "plots"
 
 
 @lru_cache(maxsize=1)

@@ -2,41 +2,16 @@
 
 A request that declares a ``Content-Length`` above the limit is refused
 before the app sees it; a chunked body is counted as it arrives and the
-read that crosses the limit raises :class:`BodyTooLarge`, which the app
-answers with the same problem. Either way no route runs on a truncated body.
+read that crosses the limit raises :class:`~floclab.service.problems.BodyTooLarge`,
+which the app answers with the same problem. Either way no route runs on a truncated body.
 """
 
 from __future__ import annotations
 
-from fastapi import HTTPException
 from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .. import problems
-
-
-class BodyTooLarge(HTTPException):
-    """Raised from ``receive`` when a streamed body crosses the limit.
-
-    A FastAPI HTTPException so that FastAPI re-raises it untouched while it
-    reads the body (any other exception becomes a 400 there).
-    """
-
-    def __init__(self, limit: int, received: int):
-        super().__init__(413, f"the request body is larger than the limit of {limit} bytes")
-        self.limit = limit
-        self.received = received
-
-
-def too_large(limit: int, value: int) -> problems.Problem:
-    """The 413 problem; ``value`` is the declared Content-Length, or for a body
-    without one the bytes received when it crossed the limit (a lower bound)."""
-    return problems.limit_exceeded(
-        413,
-        f"the request body ({value} bytes or more) is larger than the limit of {limit} bytes "
-        "(FLOCLAB_MAX_UPLOAD_BYTES)",
-        {"name": "max_upload_bytes", "value": value, "maximum": limit},
-    )
 
 
 class BodySizeLimit:
@@ -52,7 +27,7 @@ class BodySizeLimit:
             return
         declared = Headers(scope=scope).get("content-length")
         if declared and declared.isdigit() and int(declared) > self.max_bytes:
-            problem = too_large(self.max_bytes, int(declared))
+            problem = problems.body_too_large(self.max_bytes, int(declared))
             await problems.response(problem, scope["path"])(scope, receive, send)
             return
 
@@ -64,7 +39,7 @@ class BodySizeLimit:
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > self.max_bytes:
-                    raise BodyTooLarge(self.max_bytes, received)
+                    raise problems.BodyTooLarge(self.max_bytes, received)
             return message
 
         await self.app(scope, counting_receive, send)

@@ -34,7 +34,7 @@ def _summary(law: dict) -> LawSummary:
 @router.get("/laws", response_model=LawList, summary="List the flocculation laws (oldest first)")
 def list_laws(store: StoreDep) -> LawList:
     return LawList(
-        laws=[_summary(law) for law in store.list_laws()],
+        laws=[_summary(law) for law in store.laws.list()],
         links=[Link(href="/laws", rel="self", type=JSON)],
     )
 
@@ -46,8 +46,8 @@ def list_laws(store: StoreDep) -> LawList:
     responses={404: {"model": problems.ProblemDocument, "description": "no such law"}},
 )
 def get_law(law_id: str, store: StoreDep) -> Law:
-    law = store.get_law(law_id)
+    law = store.laws.get(law_id)
     if law is None:
-        known = ", ".join(item["id"] for item in store.list_laws())
+        known = ", ".join(item["id"] for item in store.laws.list())
         raise problems.not_found(f"there is no law {law_id!r}; the laws are {known}")
     return Law(**_summary(law).model_dump(), law=law["body"])

@@ -18,8 +18,7 @@ from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
 from .. import problems
-from ..processes import PROCESSES, LimitError, Process, check_limits, execute_inline
-from ..queue import CHILD_KEY_PREFIX
+from ..processes import PROCESSES, LimitError, Process, execute_inline
 from .deps import ExecutorDep, ProcessDep, SettingsDep, StoreDep
 from .jobs import status_info
 from .links import job_href, process_links
@@ -123,13 +122,11 @@ def validated_inputs(
             [{**e, "loc": ("inputs", *e["loc"])} for e in exc.errors()]
         ) from None
     try:
-        check_limits(process.id, inputs, settings)
+        process.check_limits(inputs, settings)
     except LimitError:
-        raise
+        raise  # a 413 (problems.MAPPING)
     except (ValueError, ArithmeticError) as exc:  # e.g. a sweep point whose scene is impossible
-        raise problems.invalid_input(
-            [{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]
-        ) from None
+        raise problems.bad_inputs(str(exc)) from None
     return inputs.model_dump(mode="json", exclude_unset=True)
 
 
@@ -166,16 +163,6 @@ def execute(
     prefer: Annotated[str | None, Header(description="'respond-async' to queue a job")] = None,
     idempotency_key: Annotated[str | None, Header(max_length=255)] = None,
 ):
-    if idempotency_key is not None and idempotency_key.startswith(CHILD_KEY_PREFIX):
-        raise problems.invalid_input(
-            [
-                {
-                    "loc": ("header", "idempotency-key"),
-                    "type": "value_error",
-                    "msg": f"keys starting with {CHILD_KEY_PREFIX!r} are reserved for the runs of sweeps",
-                }
-            ]
-        )
     if process.sync and not wants_async(prefer):
         return JSONResponse(run_inline(process, inputs, settings, store))
     record, created = executor.submit(process.id, inputs, idempotency_key=idempotency_key)
@@ -190,9 +177,7 @@ def execute(
 def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any:
     """A synchronous execution: the process's outputs, or a 422 naming what is wrong."""
     try:
-        # processes return JSON-safe dicts (see processes.py): no jsonable_encoder pass
+        # processes return JSON-safe dicts (see processes/base.py): no jsonable_encoder pass
         return execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
     except ValueError as exc:  # raised by the law for inputs it cannot evaluate
-        raise problems.invalid_input(
-            [{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]
-        ) from None
+        raise problems.bad_inputs(str(exc)) from None

@@ -334,10 +334,10 @@ def test_empty_sweep_is_successful(store):
 
 # -------------------------------------------------------------------- laws
 def test_laws(store):
-    paper = store.ensure_law("paper", "Zhao et al. 2020", {"a1": 1})
-    assert store.ensure_law("paper", "other", {"a1": 2})["body"] == {"a1": 1}
+    paper = store.laws.ensure("paper", "Zhao et al. 2020", {"a1": 1})
+    assert store.laws.ensure("paper", "other", {"a1": 2})["body"] == {"a1": 1}
     job, _ = store.submit("fit-law", {})
-    fitted = store.add_law("refit", {"a1": 3}, source_job_id=job.id)
-    assert [law["id"] for law in store.list_laws()] == [paper["id"], fitted["id"]]
-    assert store.get_law(fitted["id"])["source_job_id"] == job.id
-    assert store.get_law("nope") is None
+    fitted = store.laws.add("refit", {"a1": 3}, source_job_id=job.id)
+    assert [law["id"] for law in store.laws.list()] == [paper["id"], fitted["id"]]
+    assert store.laws.get(fitted["id"])["source_job_id"] == job.id
+    assert store.laws.get("nope") is None

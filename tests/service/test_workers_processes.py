@@ -188,7 +188,7 @@ def test_fit_law_stores_the_law(store, settings):
     )
     outcome, job = run_next(store, settings)
     assert outcome == "successful", job.message
-    law = store.get_law(job.outputs["law_id"])
+    law = store.laws.get(job.outputs["law_id"])
     assert law["name"] == "synthetic" and law["source_job_id"] == fit.id
     fitted = FittedLaw.model_validate(law["body"])
     assert fitted.id == law["id"] and fitted.n_records == 24
@@ -206,7 +206,7 @@ def test_fit_law_stores_the_law(store, settings):
 
 
 def _laws_of(store, job_id):
-    return [law for law in store.list_laws() if law["source_job_id"] == job_id]
+    return [law for law in store.laws.list() if law["source_job_id"] == job_id]
 
 
 def test_fit_law_rerun_stores_its_law_once_with_an_id_from_the_job(store, settings):

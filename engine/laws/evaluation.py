@@ -1,0 +1,235 @@
+"""The law itself and its evaluation: N_max, b, Nbar(t) and D_f, vectorised.
+
+docs/model.md §9 (the equations are in :mod:`floclab.engine.laws`). A law is a
+:class:`FittedLaw` (pydantic, JSON round trip); the paper's is
+:func:`paper_law`. Every function broadcasts its numpy inputs together.
+
+Decisions (documented in docs/analysis.md too):
+
+* N_max is floored at 1 (a floc holds at least one particle) and, when the
+  number of particles N of a simulation is given, capped at N. In physical
+  units there is no N (the suspension is unbounded), so no cap is applied
+  unless ``N`` is passed.
+* N_int defaults to 1 (all primary particles at t = 0), i.e. N_f,int = N.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from .. import units
+from ..scene import TABLE1_RANGES
+
+#: regressors of every power law, in order; "W1" stands for (W + 1)
+INPUTS = ("St", "Co", "D", "phi", "rho_s", "W1")
+#: the paper's St split between the two branches of b
+ST_SWITCH = 0.7
+
+
+class PowerLaw(BaseModel):
+    """value = prefactor * prod(x_k^exponent_k); sign applied by the caller.
+
+    ``prefactor`` > 0 is the magnitude (b's minus sign is in the law).
+    Confidence intervals are 95 % bootstrap percentiles (refits only),
+    standard errors are those of ordinary least squares in log space.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    prefactor: float = Field(gt=0)
+    exponents: dict[str, float]
+    prefactor_ci: list[float] | None = None
+    exponents_ci: dict[str, list[float]] | None = None
+    exponents_se: dict[str, float] | None = None
+    fixed: list[str] = Field(default_factory=list, description="exponents held, not fitted")
+    source: Literal["paper", "refit"] = "paper"
+    n_runs: int | None = None
+    rms_log: float | None = Field(None, description="rms residual of ln(value)")
+
+    @model_validator(mode="after")
+    def _keys(self) -> PowerLaw:
+        if set(self.exponents) != set(INPUTS):
+            raise ValueError(f"exponents must have exactly the keys {INPUTS}")
+        return self
+
+    def log_value(self, logs: dict[str, np.ndarray]) -> np.ndarray:
+        """ln(value) for the dict of ln-inputs ``logs`` (keys INPUTS)."""
+        out = math.log(self.prefactor)
+        for key in INPUTS:
+            e = self.exponents[key]
+            if e != 0.0:
+                out = out + e * logs[key]
+        return np.asarray(out, dtype=float)
+
+
+class FittedLaw(BaseModel):
+    """A flocculation law: N_max and the two branches of b, with its provenance."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    id: str = "paper"
+    description: str = ""
+    st_switch: float = Field(ST_SWITCH, gt=0)
+    n_max: PowerLaw
+    b_low: PowerLaw = Field(description="|b| for St <= st_switch")
+    b_high: PowerLaw = Field(description="|b| for St > st_switch")
+    deviation: dict | None = Field(None, description="fitting deviation on the runs")
+    n_records: int | None = None
+    excluded: list[dict] = Field(default_factory=list)
+    notes: list[str] = Field(default_factory=list)
+
+
+def paper_law() -> FittedLaw:
+    """The law of Zhao et al. (2020), eqs. 3.2-3.5 (a1 = a2 = 1 for cellular flow)."""
+
+    def pl(pref, *exps):
+        return PowerLaw(prefactor=pref, exponents=dict(zip(INPUTS, exps)), source="paper")
+
+    return FittedLaw(
+        id="paper",
+        description="Zhao et al. (2020, JFM) eqs. 3.2-3.5; about +-30 % over 300 runs",
+        n_max=pl(8.5, 0.65, 0.58, -2.9, 0.39, -0.49, -0.38),
+        b_low=pl(0.7, 0.36, -0.017, -0.36, 0.75, -0.11, -1.4),
+        b_high=pl(0.3, -0.38, 0.0022, -0.61, 0.67, 0.033, -0.46),
+    )
+
+
+def _log_inputs(St, Co, D, phi, rho_s, W) -> dict[str, np.ndarray]:
+    """ln of each input (W as W + 1), validated; arrays broadcast."""
+    raw = {"St": St, "Co": Co, "D": D, "phi": phi, "rho_s": rho_s}
+    logs = {}
+    for name, value in raw.items():
+        arr = np.asarray(value, dtype=float)
+        if not (np.all(np.isfinite(arr)) and np.all(arr > 0)):
+            raise ValueError(f"{name} must be finite and positive")
+        logs[name] = np.log(arr)
+    w = np.asarray(W, dtype=float)
+    if not (np.all(np.isfinite(w)) and np.all(w >= 0)):
+        raise ValueError("W must be finite and non-negative")
+    logs["W1"] = np.log1p(w)
+    return logs
+
+
+def _law(law: FittedLaw | None) -> FittedLaw:
+    return paper_law() if law is None else law
+
+
+def n_max(
+    St,
+    Co,
+    D,
+    phi,
+    rho_s,
+    W=0.0,
+    *,
+    N=None,
+    a1=1.0,
+    law: FittedLaw | None = None,
+    floor: bool = True,
+):
+    """Equilibrium mean particles per floc N_max (dimensionless inputs; arrays).
+
+    Floored at 1 (unless ``floor=False``: the bare power law) and, when N
+    (particles in the simulation) is given, capped at N.
+    """
+    return _n_max_logs(_log_inputs(St, Co, D, phi, rho_s, W), N, a1, _law(law), floor)
+
+
+def b_coefficient(St, Co, D, phi, rho_s, W=0.0, *, a2=1.0, law: FittedLaw | None = None):
+    """Aggregation rate b (< 0, per unit model time L/U0) with the St switch.
+
+    Branch b_low applies for St <= law.st_switch, b_high above.
+    """
+    return _b_logs(_log_inputs(St, Co, D, phi, rho_s, W), St, a2, _law(law))
+
+
+def _n_max_logs(logs, N, a1, law: FittedLaw, floor: bool = True):
+    if not a1 > 0:
+        raise ValueError(f"a1 must be positive, got {a1}")
+    value = np.exp(law.n_max.log_value(logs) + math.log(a1))
+    if N is not None:
+        value = np.minimum(value, np.asarray(N, dtype=float))
+    return np.maximum(value, 1.0) if floor else value
+
+
+def _b_logs(logs, St, a2, law: FittedLaw):
+    if not a2 > 0:
+        raise ValueError(f"a2 must be positive, got {a2}")
+    low = law.b_low.log_value(logs)
+    high = law.b_high.log_value(logs)
+    return -a2 * np.exp(np.where(np.asarray(St, dtype=float) <= law.st_switch, low, high))
+
+
+def nbar(t, n_max_value, b, n_int=1.0):
+    """Mean particles per floc Nbar(t) (eq. 3.2); t in model units, arrays broadcast."""
+    t = np.asarray(t, dtype=float)
+    inv_max = 1.0 / np.asarray(n_max_value, dtype=float)
+    inv_int = 1.0 / np.asarray(n_int, dtype=float)
+    return 1.0 / ((inv_int - inv_max) * np.exp(np.asarray(b) * t) + inv_max)
+
+
+def floc_diameter(nbar_value, D_p, n_f):
+    """Mean floc size D_f = Nbar^(1/n_f) D_p (same unit as D_p)."""
+    if not 1.0 <= n_f <= 3.0:
+        raise ValueError(f"n_f (fractal dimension) must be within 1..3, got {n_f}")
+    return np.asarray(nbar_value, dtype=float) ** (1.0 / n_f) * np.asarray(D_p, dtype=float)
+
+
+def predict_physical_arrays(
+    *,
+    G,
+    rho_f,
+    mu,
+    D_p,
+    rho_p,
+    A_H,
+    c,
+    n_f=2.0,
+    W=None,
+    t_s=None,
+    a1=1.0,
+    a2=1.0,
+    law: FittedLaw | None = None,
+    c_to_phi: units.CToPhi = "volume",
+) -> dict[str, np.ndarray]:
+    """The law for many physical points at once (one time per point, or none).
+
+    Inputs in SI (see :func:`floclab.engine.units.to_dimensionless`), arrays
+    broadcast. Returns N_max, b [model units], b_per_s [1/s], D_f_eq_um [um]
+    and, when ``t_s`` [s] is given, Nbar and D_f_um at that time (from N_int = 1).
+    """
+    dim = units.to_dimensionless(
+        G=G, rho_f=rho_f, mu=mu, D_p=D_p, rho_p=rho_p, A_H=A_H, c=c, W=W, c_to_phi=c_to_phi
+    )
+    law = _law(law)
+    logs = _log_inputs(dim["St"], dim["Co"], dim["D"], dim["phi"], dim["rho_s"], dim["W"])
+    nmax = _n_max_logs(logs, None, a1, law)
+    b = _b_logs(logs, dim["St"], a2, law)
+    d_um = np.asarray(D_p, dtype=float) * 1e6
+    out = {
+        "N_max": nmax,
+        "b": b,
+        "b_per_s": b / np.asarray(dim["T"]),
+        "D_f_eq_um": floc_diameter(nmax, d_um, n_f),
+    }
+    if t_s is not None:
+        nb = nbar(np.asarray(t_s, dtype=float) / np.asarray(dim["T"]), nmax, b)
+        out["Nbar"] = nb
+        out["D_f_um"] = floc_diameter(nb, d_um, n_f)
+    return out
+
+
+def table1_warnings(values: dict[str, float]) -> list[str]:
+    """Messages for each input outside the paper's Table 1 range (extrapolation)."""
+    msgs = []
+    for key, (lo, hi) in TABLE1_RANGES.items():
+        if key in values and not lo <= values[key] <= hi:
+            msgs.append(
+                f"{key}={values[key]:.4g} is outside the paper's range {lo}-{hi}: "
+                "the law is extrapolated"
+            )
+    return msgs

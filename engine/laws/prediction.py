@@ -1,0 +1,177 @@
+"""Predictions for a suspension: the request model and floc size versus time.
+
+:class:`PredictRequest` (the ``predict`` process's input) gives physical
+(SI) or dimensionless inputs; :func:`predict` evaluates a law for them and
+returns a JSON-safe dict.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from .. import units
+from .evaluation import (
+    FittedLaw,
+    b_coefficient,
+    floc_diameter,
+    n_max,
+    nbar,
+    paper_law,
+    table1_warnings,
+)
+
+
+class PhysicalInputs(BaseModel):
+    """A suspension in SI units (water at 20 C by default)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    G: float = Field(gt=0, le=1e5, description="turbulent shear rate G [1/s]")
+    rho_f: float = Field(998.2, gt=0, description="fluid density [kg/m^3]")
+    mu: float = Field(1.0e-3, gt=0, lt=10, description="dynamic viscosity [Pa s]")
+    D_p: float = Field(gt=0, lt=1e-3, description="primary particle diameter [m] (5 um = 5e-6)")
+    rho_p: float = Field(2650.0, gt=0, description="particle density [kg/m^3]")
+    A_H: float = Field(1e-20, gt=0, lt=1e-17, description="Hamaker constant [J]")
+    c: float = Field(gt=0, lt=100, description="mass concentration [kg/m^3] (50 mg/l = 0.05)")
+    W: float | None = Field(
+        None, ge=0, description="dimensionless settling velocity; default: Stokes v_s / U0"
+    )
+    g: float = Field(units.GRAVITY, ge=0, description="gravity [m/s^2]")
+
+
+class DimensionlessInputs(BaseModel):
+    """The model's inputs directly (docs/model.md §1.2)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    St: float = Field(gt=0, description="Stokes number")
+    Co: float = Field(gt=0, description="cohesive number")
+    D: float = Field(gt=0, lt=1, description="primary particle diameter in L")
+    phi: float = Field(gt=0, lt=1, description="pseudo volume fraction")
+    rho_s: float = Field(gt=0, description="density ratio")
+    W: float = Field(0.0, ge=0, description="settling velocity v_s / U0")
+    N: float | None = Field(None, ge=1, description="particles in the box: caps N_max")
+
+
+class PredictRequest(BaseModel):
+    """Input of ``predict``: a suspension (physical or dimensionless) and a law.
+
+    Times ``t`` are seconds for physical inputs and model time L/U0 for
+    dimensionless ones; without ``t`` a grid of ``n_t`` points from 0 to the
+    time at which 1/Nbar is within 1 % of 1/N_max is used.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    physical: PhysicalInputs | None = None
+    dimensionless: DimensionlessInputs | None = None
+    n_f: float = Field(2.0, ge=1, le=3, description="fractal dimension of the flocs")
+    t: list[float] | None = Field(None, description="output times (s, or model units)")
+    n_t: int = Field(101, ge=2, le=100_000, description="points of the default time grid")
+    law: str = Field("paper", description="law id ('paper' or a stored fitted law)")
+    a1: float = Field(1.0, gt=0, description="N_max calibration factor")
+    a2: float = Field(1.0, gt=0, description="b calibration factor")
+    D_0: float | None = Field(
+        None, gt=0, description="initial mean floc size (m, or units of L); default D_p"
+    )
+    c_to_phi: Literal["volume", "spacing"] = Field("volume", description="c -> phi mapping")
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> PredictRequest:
+        if (self.physical is None) == (self.dimensionless is None):
+            raise ValueError("give exactly one of 'physical' or 'dimensionless' inputs")
+        if self.t is not None:
+            if len(self.t) == 0 or not all(math.isfinite(x) and x >= 0 for x in self.t):
+                raise ValueError("t must be a non-empty list of finite times >= 0")
+        return self
+
+
+def _resolve_law(request: PredictRequest, law: FittedLaw | None) -> FittedLaw:
+    if law is not None:
+        return law
+    if request.law == "paper":
+        return paper_law()
+    raise ValueError(f"law: {request.law!r} is not known here; pass its FittedLaw")
+
+
+def predict(request: PredictRequest | dict, law: FittedLaw | None = None) -> dict:
+    """Floc size versus time from the law, as a JSON-safe dict.
+
+    Physical inputs: D_f_um [um] versus t_s [s], with the dimensionless inputs
+    used, the scales L [m], U0 [m/s], T [s], N_max, b (model units) and
+    b_per_s [1/s]. Dimensionless inputs: D_f in units of L versus model time.
+    ``warnings`` lists inputs outside the paper's Table 1 ranges.
+    """
+    if not isinstance(request, PredictRequest):
+        request = PredictRequest.model_validate(request)
+    law = _resolve_law(request, law)
+    if request.physical is not None:
+        p = request.physical
+        dim = units.to_dimensionless(
+            G=p.G,
+            rho_f=p.rho_f,
+            mu=p.mu,
+            D_p=p.D_p,
+            rho_p=p.rho_p,
+            A_H=p.A_H,
+            c=p.c,
+            W=p.W,
+            g=p.g,
+            c_to_phi=request.c_to_phi,
+        )
+        T, D_p, cap = dim["T"], p.D_p, None
+        inputs = {k: dim[k] for k in ("St", "Co", "D", "phi", "rho_s", "W")}
+    else:
+        d = request.dimensionless
+        inputs = {k: getattr(d, k) for k in ("St", "Co", "D", "phi", "rho_s", "W")}
+        T, D_p, cap = 1.0, d.D, d.N
+    nmax = float(n_max(**inputs, N=cap, a1=request.a1, law=law))
+    b = float(b_coefficient(**inputs, a2=request.a2, law=law))
+    n_int = 1.0 if request.D_0 is None else (request.D_0 / D_p) ** request.n_f
+    if n_int < 1.0:
+        raise ValueError(f"D_0={request.D_0} is smaller than the primary particle D_p={D_p}")
+    if request.t is not None:
+        t_model = np.asarray(request.t, dtype=float) / T
+    else:
+        ratio = nmax / n_int
+        span = math.log(100.0 * abs(ratio - 1.0)) if abs(ratio - 1.0) > 0.01 else 5.0
+        t_model = np.linspace(0.0, max(span, 1.0) / abs(b), request.n_t)
+    nb = nbar(t_model, nmax, b, n_int)
+    d_f = floc_diameter(nb, D_p, request.n_f)
+    out = {
+        "law": law.id,
+        "a1": request.a1,
+        "a2": request.a2,
+        "n_f": request.n_f,
+        "dimensionless": {k: float(v) for k, v in inputs.items()},
+        "N_int": float(n_int),
+        "N_max": nmax,
+        "b": b,
+        "t": t_model.tolist(),
+        "Nbar": nb.tolist(),
+        "warnings": table1_warnings(inputs),
+    }
+    if request.physical is not None:
+        out.update(
+            {
+                "c_to_phi": request.c_to_phi,
+                "scales": {"L_m": dim["L"], "U0_m_per_s": dim["U0"], "T_s": dim["T"]},
+                "b_per_s": b / T,
+                "t_s": (t_model * T).tolist(),
+                "D_f_um": (d_f * 1e6).tolist(),
+                "D_f_eq_um": float(floc_diameter(nmax, D_p * 1e6, request.n_f)),
+            }
+        )
+    else:
+        out.update(
+            {
+                "D_f": d_f.tolist(),
+                "D_f_eq": float(floc_diameter(nmax, D_p, request.n_f)),
+                "N_cap": cap,
+            }
+        )
+    return out

@@ -1,0 +1,57 @@
+"""The processes the service runs: a registry id -> :class:`Process`.
+
+:mod:`.base` defines what a process is (:class:`Process`, its
+:class:`JobContext`, :class:`LimitError`, :class:`JobStopped`) and the
+registry (:data:`PROCESSES`, :func:`register`, :func:`get_process`,
+:func:`load_plugins`). Each built-in process is one module that defines its
+``execute``, its ``limits`` hook when it has one, and its ``PROCESS``:
+:mod:`.simulate`, :mod:`.sweep`, :mod:`.fit_law`, :mod:`.calibrate`,
+:mod:`.predict`. Importing this package registers the five, in the order
+``GET /processes`` lists them.
+"""
+
+from __future__ import annotations
+
+from . import calibrate, fit_law, predict, simulate, sweep
+from .base import (
+    PROCESSES,
+    JobContext,
+    JobStopped,
+    LimitError,
+    Process,
+    check_limits,
+    execute_inline,
+    get_process,
+    load_plugins,
+    register,
+)
+from .fit_law import LAW_NAMESPACE, FitLawRequest, FitOptions, fit_law_id, gather_runs
+from .simulate import TRAJECTORY_BYTES_PER_PARTICLE_FRAME, trajectory_bytes
+
+for _module in (simulate, sweep, fit_law, calibrate, predict):
+    register(_module.PROCESS)
+
+__all__ = [
+    "LAW_NAMESPACE",
+    "PROCESSES",
+    "TRAJECTORY_BYTES_PER_PARTICLE_FRAME",
+    "FitLawRequest",
+    "FitOptions",
+    "JobContext",
+    "JobStopped",
+    "LimitError",
+    "Process",
+    "calibrate",
+    "check_limits",
+    "execute_inline",
+    "fit_law",
+    "fit_law_id",
+    "gather_runs",
+    "get_process",
+    "load_plugins",
+    "predict",
+    "register",
+    "simulate",
+    "sweep",
+    "trajectory_bytes",
+]

@@ -1,0 +1,127 @@
+"""``fit-law``: refit the flocculation law from finished runs and store it as a law."""
+
+from __future__ import annotations
+
+import uuid
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from .base import JobContext, JobStopped, LimitError, Process, to_json
+
+#: fit-law law ids are uuid5(LAW_NAMESPACE, job id): a re-run stores the same law
+LAW_NAMESPACE = uuid.uuid5(uuid.NAMESPACE_URL, "https://floclab/laws")
+
+
+def fit_law_id(job_id: str) -> str:
+    """The id of the law a fit-law job stores (deterministic in the job id)."""
+    return str(uuid.uuid5(LAW_NAMESPACE, job_id))
+
+
+class FitOptions(BaseModel):
+    """The options of the fit (engine.laws.refit_law), bounded."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    n_boot: int = Field(200, ge=0, le=10_000, description="bootstrap resamples of the runs")
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="seed of the bootstrap")
+
+
+class FitLawRequest(BaseModel):
+    """Refit the flocculation law from finished runs."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    job_ids: list[str] = Field(..., min_length=1, description="sweep or simulate job ids")
+    name: str | None = Field(None, description="name of the fitted law")
+    options: FitOptions = Field(default_factory=FitOptions, description="passed to refit_law")
+
+
+def check_limits(request: FitLawRequest, settings: Any) -> None:
+    """At most ``max_sweep_runs`` job ids (a sweep id counts once)."""
+    if len(request.job_ids) > settings.max_sweep_runs:
+        raise LimitError(
+            "max_sweep_runs", len(request.job_ids), settings.max_sweep_runs, "jobs to fit"
+        )
+
+
+def gather_runs(store: Any, job_ids: list[str]) -> list[dict]:
+    """Per-run records {job_id, scene, summary} of the successful simulate runs.
+
+    A sweep id contributes its successful children. Unknown ids or jobs that
+    are not finished raise ValueError naming them.
+    """
+    runs, problems = [], []
+    for job_id in job_ids:
+        job = store.get(job_id)
+        if job is None:
+            problems.append(f"{job_id}: no such job")
+            continue
+        if job.process == "sweep":
+            if job.status != "successful":
+                problems.append(f"{job_id}: sweep is {job.status}")
+                continue
+            members = [c for c in store.children(job_id) if c.status == "successful"]
+        elif job.process == "simulate":
+            if job.status != "successful":
+                problems.append(f"{job_id}: simulate job is {job.status}")
+                continue
+            members = [job]
+        else:
+            problems.append(f"{job_id}: a {job.process} job has no runs")
+            continue
+        for member in members:
+            runs.append(
+                {
+                    "job_id": member.id,
+                    "scene": member.inputs,
+                    "summary": (member.outputs or {}).get("summary", {}),
+                }
+            )
+    if problems:
+        raise ValueError("cannot fit the law: " + "; ".join(problems))
+    return runs
+
+
+def execute(inputs: dict, ctx: JobContext) -> dict:
+    from floclab.engine import laws
+
+    request = FitLawRequest.model_validate(inputs)
+    runs = gather_runs(ctx.store, request.job_ids)
+    records = [run["summary"]["record"] for run in runs if "record" in run["summary"]]
+    skipped = [run["job_id"] for run in runs if "record" not in run["summary"]]
+    if not records:
+        raise ValueError("cannot fit the law: none of the runs has a fitted N_f(t) record")
+    if ctx.should_stop():
+        raise JobStopped("stopped before the fit")
+    ctx.progress(0.1, f"fitting {len(records)} runs")
+    name = request.name or f"refit of {len(records)} runs"
+    law_id = fit_law_id(ctx.job_id) if ctx.job_id is not None else str(uuid.uuid4())
+    options = {
+        "description": name,
+        **request.options.model_dump(exclude_unset=True),
+        "law_id": law_id,
+    }
+    body = to_json(laws.refit_law(records, **options))
+    if ctx.cancelled():  # dismissed or lost during the fit: store nothing
+        raise JobStopped("the fit finished but the job is no longer this worker's")
+    ctx.store_law(law_id, name, body)  # stored when (and only if) the job completes
+    return {
+        "law_id": law_id,
+        "name": name,
+        "n_runs": len(records),
+        "skipped_runs": skipped,
+        "law": body,
+    }
+
+
+PROCESS = Process(
+    id="fit-law",
+    title="Refit the flocculation law",
+    description="Fit the paper's law (N_max and b power laws) to finished sweeps or runs "
+    "and store it as a law.",
+    version="1.0.0",
+    inputs_ref="floclab.service.processes.fit_law:FitLawRequest",
+    execute=execute,
+    limits=check_limits,
+)

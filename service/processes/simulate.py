@@ -1,0 +1,103 @@
+"""``simulate``: run one scene, write its H5MD trajectory, summarize it."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import JobContext, JobStopped, LimitError, Process, to_json
+
+#: Bytes one particle takes in one output frame of engine.runner's arrays:
+#: position and velocity (2 float64 each), omega (float64) and the int32 floc
+#: label are 44 B; rounded up to 48 for the per-frame observables.
+TRAJECTORY_BYTES_PER_PARTICLE_FRAME = 48
+
+
+def trajectory_bytes(scene: Any) -> int:
+    """Memory the engine preallocates for a scene's output frames (about)."""
+    return (scene.n_samples + 1) * scene.n_particles * TRAJECTORY_BYTES_PER_PARTICLE_FRAME
+
+
+def check_scene(scene: Any, settings: Any) -> None:
+    """The limits of one scene: particles, steps and output-frame memory.
+
+    ``scene`` is a :class:`floclab.engine.scene.Scene`; the sweep checks each
+    of its runs with this too.
+    """
+    if scene.n_particles > settings.max_particles:
+        raise LimitError("max_particles", scene.n_particles, settings.max_particles)
+    if scene.n_steps > settings.max_steps:
+        raise LimitError(
+            "max_steps",
+            scene.n_steps,
+            settings.max_steps,
+            f"t_end={scene.t_end} at dt={scene.time_step:.3g}",
+        )
+    size = trajectory_bytes(scene)
+    if size > settings.max_trajectory_bytes:
+        raise LimitError(
+            "max_trajectory_bytes",
+            size,
+            settings.max_trajectory_bytes,
+            f"{scene.n_samples + 1} frames of {scene.n_particles} particles at "
+            f"{TRAJECTORY_BYTES_PER_PARTICLE_FRAME} B; raise output_interval "
+            f"(now {scene.sample_interval:g})",
+        )
+
+
+def execute(inputs: dict, ctx: JobContext) -> dict:
+    """Run one scene, write its H5MD trajectory, summarize it."""
+    from floclab.engine import simulate
+    from floclab.engine.scene import Scene
+
+    from .. import storage
+
+    scene = Scene.model_validate(inputs)
+
+    def progress(fraction: float, t: float) -> None:
+        ctx.progress(fraction, f"t = {t:.4g} of {scene.t_end:g}")
+
+    result = simulate(scene, progress=progress, should_stop=ctx.should_stop)
+    if not result.completed:
+        raise JobStopped(f"stopped at t = {float(result.t[-1]):.4g}")
+    if ctx.cancelled():  # dismissed or lost: nobody will read the trajectory
+        raise JobStopped("the run completed but the job is no longer this worker's")
+    # complete: written even when the worker is shutting down (run_one completes it)
+    storage.write_trajectory(result, ctx.data_dir, ctx.job_id)
+    return {
+        "summary": _summary(result),
+        "trajectory": storage.trajectory_relpath(ctx.job_id),
+        "n_frames": result.n_frames,
+        "n_particles": result.n_particles,
+        "stats": to_json(dict(result.stats)),
+    }
+
+
+def _summary(result: Any) -> dict:
+    """analysis.summarize of the run; a run too short to fit keeps its bare N_f(t).
+
+    The trajectory of such a run is still valid, so the job succeeds and the
+    summary says why there is no fit.
+    """
+    from floclab.engine.analysis import summarize
+
+    try:
+        return summarize(result)
+    except ValueError as exc:
+        return {
+            "t": [float(x) for x in result.t],
+            "n_f": [int(x) for x in result.n_f],
+            "n_particles": result.n_particles,
+            "error": f"no fit: {exc}",
+        }
+
+
+PROCESS = Process(
+    id="simulate",
+    title="Simulate one scene",
+    description="Run the cellular-flow DEM for one scene; outputs N_f(t), its fits "
+    "and an H5MD trajectory.",
+    version="1.0.0",
+    inputs_ref="floclab.engine.scene:Scene",
+    execute=execute,
+    limits=check_scene,
+)

@@ -1,0 +1,54 @@
+"""``sweep``: expand a grid or Latin hypercube and queue one ``simulate`` child per run."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from .base import JobContext, LimitError, Process
+from .simulate import check_scene
+
+
+def check_limits(request: Any, settings: Any) -> None:
+    """Finite grid values, at most ``max_sweep_runs`` runs, each run within the scene limits.
+
+    ``request`` is a :class:`floclab.engine.sweep.SweepRequest`.
+    """
+    for name, values in (request.grid or {}).items():
+        for i, value in enumerate(values):
+            if not math.isfinite(value):  # e.g. 1e400 in the JSON is inf
+                raise ValueError(f"grid.{name}[{i}]: must be a finite number, got {value}")
+    runs = request.n_runs()
+    if runs > settings.max_sweep_runs:
+        raise LimitError("max_sweep_runs", runs, settings.max_sweep_runs, "runs in the sweep")
+    from floclab.engine.sweep import expand
+
+    for scene in expand(request):
+        check_scene(scene, settings)
+
+
+def execute(inputs: dict, ctx: JobContext) -> dict:
+    """Expand the sweep and queue one simulate child per scene.
+
+    The parent is then released (no worker waits on it); the store derives
+    its progress and status from the children.
+    """
+    from floclab.engine.sweep import SweepRequest, expand
+
+    request = SweepRequest.model_validate(inputs)
+    scenes = expand(request)
+    children = [("simulate", s.model_dump(mode="json")) for s in scenes]
+    ctx.spawn_children(children, outputs={"n_runs": len(children)})
+    return {"n_runs": len(children)}
+
+
+PROCESS = Process(
+    id="sweep",
+    title="Parameter sweep",
+    description="A grid or Latin hypercube over scene parameters times seeds; one child "
+    "simulate job per run; progress and status aggregate the children.",
+    version="1.0.0",
+    inputs_ref="floclab.engine.sweep:SweepRequest",
+    execute=execute,
+    limits=check_limits,
+)
