@@ -20,8 +20,7 @@ from pydantic import ValidationError
 from pydantic_core import to_json
 
 from .. import problems
-from ..processes import PROCESSES, LimitError, Process, check_limits, execute_inline
-from ..queue import CHILD_KEY_PREFIX
+from ..processes import PROCESSES, LimitError, Process, execute_inline
 from .deps import ProcessDep
 from .jobs import json_response, status_info
 from .links import job_href, process_links
@@ -126,13 +125,11 @@ async def validated_inputs(
             [{**e, "loc": ("inputs", *e["loc"])} for e in exc.errors()]
         ) from None
     try:
-        check_limits(process.id, inputs, http.app.state.settings)
+        process.check_limits(inputs, http.app.state.settings)
     except LimitError:
-        raise
+        raise  # a 413 (problems.MAPPING)
     except (ValueError, ArithmeticError) as exc:  # e.g. a sweep point whose scene is impossible
-        raise problems.invalid_input(
-            [{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]
-        ) from None
+        raise problems.bad_inputs(str(exc)) from None
     return inputs.model_dump(mode="json", exclude_unset=True)
 
 
@@ -166,16 +163,6 @@ async def execute(
     prefer: Annotated[str | None, Header(description="'respond-async' to queue a job")] = None,
     idempotency_key: Annotated[str | None, Header(max_length=255)] = None,
 ):
-    if idempotency_key is not None and idempotency_key.startswith(CHILD_KEY_PREFIX):
-        raise problems.invalid_input(
-            [
-                {
-                    "loc": ("header", "idempotency-key"),
-                    "type": "value_error",
-                    "msg": f"keys starting with {CHILD_KEY_PREFIX!r} are reserved for the runs of sweeps",
-                }
-            ]
-        )
     # The app's parts come from app.state rather than three more
     # dependencies: FastAPI's dependency solving is a good part of a small
     # request's CPU. Blocking work (a stored law read from the database, a
@@ -210,9 +197,7 @@ def _reads_nothing(process: Process, inputs: dict[str, Any]) -> bool:
 def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any:
     """A synchronous execution: the process's outputs, or a 422 naming what is wrong."""
     try:
-        # processes return JSON-safe dicts (see processes.py): no jsonable_encoder pass
+        # processes return JSON-safe dicts (see processes/base.py): no jsonable_encoder pass
         return execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
     except ValueError as exc:  # raised by the law for inputs it cannot evaluate
-        raise problems.invalid_input(
-            [{"loc": ("inputs",), "msg": str(exc), "type": "value_error"}]
-        ) from None
+        raise problems.bad_inputs(str(exc)) from None

@@ -107,7 +107,7 @@ def test_upgrade_from_0001_keeps_rows_and_adds_indexes_and_counts(tmp_path):
         assert [j.id for j in jobs] == [r["id"] for r in reversed(rows)]
         runs, n_runs = store.list(parent_id=rows[0]["id"], status="accepted")
         assert n_runs == 3 and {j.id for j in runs} == {rows[i]["id"] for i in (1, 2, 4)}
-        assert store.get_law("fit-1")["source_job_id"] == rows[-1]["id"]
+        assert store.laws.get("fit-1")["source_job_id"] == rows[-1]["id"]
         # the triggers keep the counts from now on: insert, status change
         job, _ = store.submit("simulate", {"seed": 99})
         assert store.list(status="accepted", process="simulate")[1] == 4

@@ -128,7 +128,7 @@ def test_the_other_queries_of_the_queue_use_indexes(store, filled):
     statements = Statements(store)
     store.children(filled[1])
     store.counts()
-    store.list_laws()
+    store.laws.list()
     job, _ = store.submit("simulate", {"seed": 1}, idempotency_key="plan-test")
     store.claim("w")
     store.requeue_expired()
