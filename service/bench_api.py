@@ -88,6 +88,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--web-workers", type=int, default=None, help="API processes of the started server"
     )
+    parser.add_argument(
+        "--baseline-python",
+        help="also start a server with this interpreter (another version's environment) "
+        "and alternate the runs of both, for a before/after under the same load",
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -347,15 +352,19 @@ def _free_port() -> int:
 
 
 class Server:
-    """``floclab serve --workers 0`` on a free port with a temporary data folder."""
+    """``floclab serve --workers 0`` on a free port with a temporary data folder.
 
-    def __init__(self, workdir: Path, web_workers: int | None = None):
+    ``python``: the interpreter to run it with (another version's virtual
+    environment, for ``--baseline-python``)."""
+
+    def __init__(self, workdir: Path, web_workers: int | None = None, python: str | None = None):
+        workdir.mkdir(parents=True, exist_ok=True)
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.data_dir = workdir / "data"
         self.database_url = f"sqlite:///{self.data_dir / 'floclab.sqlite'}"
         command = [
-            sys.executable,
+            python or sys.executable,
             "-m",
             "floclab.service.cli",
             "serve",
@@ -370,7 +379,9 @@ class Server:
             command += ["--web-workers", str(web_workers)]
         env = {k: v for k, v in os.environ.items() if not k.startswith("FLOCLAB_")}
         self.log = open(workdir / "server.log", "wb")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(command, stdout=self.log, stderr=subprocess.STDOUT, env=env)
+        self.proc = subprocess.Popen(
+            command, stdout=self.log, stderr=subprocess.STDOUT, env=env, cwd=workdir
+        )
 
     def wait_ready(self, timeout: float = 120) -> None:
         deadline = time.monotonic() + timeout
@@ -418,30 +429,69 @@ def _scenarios(job_id: str, sweep_id: str | None, token: str | None) -> dict[str
     return out
 
 
+@dataclass
+class Target:
+    """A server under test: its name in the output, URL, pid, database and scenarios."""
+
+    name: str
+    url: str
+    pid: int | None
+    database_url: str | None
+    job_id: str = ""
+    sweep_id: str | None = None
+
+
 def _phase(
-    url: str,
-    scenarios: dict[str, Scenario],
+    targets: list[Target],
     names: list[str],
     levels: list[int],
     args,
-    server_pid,
+    token,
     workdir,
     log,
 ) -> list[dict[str, Any]]:
+    """Every scenario at every level; with several targets their runs alternate,
+    so that they meet the same load on the machine."""
     rows = []
     for name in names:
-        if name not in scenarios:
-            continue
         for clients in levels:
-            run_wrk(url, scenarios[name], clients, 1, workdir)  # warm-up
-            samples = [
-                measure(url, scenarios[name], clients, args.duration, server_pid, workdir)
-                for _ in range(max(1, args.repeat))
-            ]
-            row = {"scenario": name, **_median_row(samples)}
-            rows.append(row)
-            log(_format_row(row))
+            samples: dict[str, list[dict[str, Any]]] = {t.name: [] for t in targets}
+            plans = {t.name: _scenarios(t.job_id, t.sweep_id, token).get(name) for t in targets}
+            if any(plan is None for plan in plans.values()):
+                continue
+            for target in targets:  # warm-up
+                run_wrk(target.url, plans[target.name], clients, 1, workdir)
+            for _ in range(max(1, args.repeat)):
+                for target in targets:
+                    samples[target.name].append(
+                        measure(
+                            target.url,
+                            plans[target.name],
+                            clients,
+                            args.duration,
+                            target.pid,
+                            workdir,
+                        )
+                    )
+            for target in targets:
+                row = {"scenario": name, "server": target.name, **_median_row(samples[target.name])}
+                rows.append(row)
+                log(_format_row(row, len(targets) > 1))
     return rows
+
+
+def _prepare(target: Target, token: str | None, with_sweep: bool) -> None:
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    with httpx.Client(base_url=target.url, headers=headers, timeout=30) as http:
+        job = http.post(
+            "/processes/simulate/execution",
+            json={"inputs": PROBE_SCENE},
+            headers={"Prefer": "respond-async"},
+        )
+        job.raise_for_status()
+        target.job_id = job.json()["jobID"]
+    if target.database_url and with_sweep:
+        target.sweep_id = fill_history(target.database_url, SWEEP_RUNS + 1, sweep_runs=SWEEP_RUNS)
 
 
 def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
@@ -453,69 +503,63 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
     names = [x.strip() for x in str(args.scenarios).split(",") if x.strip()]
     token = default_token() if args.url else None
     workdir = Path(tempfile.mkdtemp(prefix="floclab-bench-api-"))
-    server = None
+    servers: list[Server] = []
     try:
+        targets: list[Target] = []
         if args.url:
-            url, pid, database_url = args.url, args.server_pid, args.database_url
+            targets.append(Target("this", args.url, args.server_pid, args.database_url))
         else:
-            server = Server(workdir, args.web_workers)
-            server.wait_ready()
-            url, pid, database_url = server.url, server.proc.pid, server.database_url
-        headers = {"Authorization": f"Bearer {token}"} if token else {}
-        with httpx.Client(base_url=url, headers=headers, timeout=30) as http:
-            job = http.post(
-                "/processes/simulate/execution",
-                json={"inputs": PROBE_SCENE},
-                headers={"Prefer": "respond-async"},
-            )
-            job.raise_for_status()
-            job_id = job.json()["jobID"]
+            if args.baseline_python:
+                servers.append(Server(workdir / "baseline", args.web_workers, args.baseline_python))
+            servers.append(Server(workdir / "this", args.web_workers))
+            for server in servers:
+                server.wait_ready()
+            names_of = ["baseline", "this"] if args.baseline_python else ["this"]
+            targets = [
+                Target(n, s.url, s.proc.pid, s.database_url) for n, s in zip(names_of, servers)
+            ]
+        for target in targets:
+            _prepare(target, token, "list-parent" in names)
         out: dict[str, Any] = {
-            "url": url,
-            "server_pid": pid,
+            "targets": [{"name": t.name, "url": t.url, "pid": t.pid} for t in targets],
+            "baseline_python": args.baseline_python,
             "cores": os.cpu_count(),
             "loadavg_start": open("/proc/loadavg").read().split()[:3],
             "duration_s": args.duration,
             "repeat": args.repeat,
             "phases": [],
         }
-        log(_header())
-        sweep_id = None
-        if database_url and "list-parent" in names:
-            sweep_id = fill_history(database_url, SWEEP_RUNS + 1, sweep_runs=SWEEP_RUNS)
+        log(_header(len(targets) > 1))
         log(f"-- fresh database (1 job, one {SWEEP_RUNS}-run sweep; submit adds its jobs)")
-        rows = _phase(
-            url, _scenarios(job_id, sweep_id, token), names, levels, args, pid, workdir, log
-        )
+        rows = _phase(targets, names, levels, args, token, workdir, log)
         out["phases"].append({"history": "fresh", "rows": rows})
-        if args.history > 0 and database_url:
-            t0 = time.monotonic()
-            fill_history(database_url, args.history)
-            took = time.monotonic() - t0
-            log(f"-- with {args.history} more jobs stored (bulk insert took {took:.1f} s)")
-            rows = _phase(
-                url, _scenarios(job_id, sweep_id, token), names, levels, args, pid, workdir, log
-            )
+        if args.history > 0 and all(t.database_url for t in targets):
+            for target in targets:
+                t0 = time.monotonic()
+                fill_history(target.database_url, args.history)  # type: ignore[arg-type]
+                took = time.monotonic() - t0
+                log(f"-- {target.name}: {args.history} more jobs stored (bulk insert {took:.1f} s)")
+            rows = _phase(targets, names, levels, args, token, workdir, log)
             out["phases"].append({"history": args.history, "rows": rows})
         elif args.history > 0:
             log("-- history phase skipped: give --database-url of the running service")
         out["loadavg_end"] = open("/proc/loadavg").read().split()[:3]
         return out
     finally:
-        if server is not None:
+        for server in servers:
             server.stop()
         shutil.rmtree(workdir, ignore_errors=True)
 
 
-def _header() -> str:
-    return (
+def _header(named: bool = False) -> str:
+    return ("server    " if named else "") + (
         f"{'scenario':12} {'clients':>7} {'req/s':>8} {'p50 ms':>8} {'p99 ms':>8} "
         f"{'server CPU ms/req':>17} {'client ms/req':>13} {'server cores':>12} {'other cores':>11}"
     )
 
 
-def _format_row(row: dict[str, Any]) -> str:
-    return (
+def _format_row(row: dict[str, Any], named: bool = False) -> str:
+    return (f"{row['server']:9} " if named else "") + (
         f"{row['scenario']:12} {row['clients']:7d} {row['requests_per_s']:8.0f} "
         f"{row['p50_ms']:8.2f} {row['p99_ms']:8.2f} {row['server_cpu_ms']:17.3f} "
         f"{row['client_cpu_ms']:13.3f} {row['server_cores']:12.2f} {row['other_cores']:11.2f}"
