@@ -27,8 +27,13 @@ level): submitted jobs stay queued, so the server's CPU is the API's
 alone. ``--web-workers N`` passes that option on. Against a running service
 give ``--url``, ``--server-pid`` (for the CPU figures) and
 ``--database-url`` (for the history phase; otherwise it is skipped).
+``--baseline-python PY`` starts a second server with another version's
+interpreter (e.g. a virtual environment of the previous release) and
+alternates the runs of the two, so that a before/after comparison meets the
+same load on a shared machine.
 
     floclab bench api [--duration 3] [--repeat 3] [--history 100000] [--json]
+    floclab bench api --baseline-python ../floclab-main/.venv/bin/python
 
 wrk is Debian's package (``apt-get install -y wrk``); without it the
 benchmark says so and stops.
@@ -338,7 +343,7 @@ def fill_history(database_url: str, n: int, *, sweep_runs: int = 0) -> str | Non
     try:
         with db.writer(engine).begin() as conn:
             if rows:
-                conn.execute(insert(db.Job.__table__), rows)
+                conn.execute(insert(db.Job), rows)
     finally:
         engine.dispose()
     return parent_id
@@ -456,8 +461,9 @@ def _phase(
     for name in names:
         for clients in levels:
             samples: dict[str, list[dict[str, Any]]] = {t.name: [] for t in targets}
-            plans = {t.name: _scenarios(t.job_id, t.sweep_id, token).get(name) for t in targets}
-            if any(plan is None for plan in plans.values()):
+            found = {t.name: _scenarios(t.job_id, t.sweep_id, token).get(name) for t in targets}
+            plans = {k: v for k, v in found.items() if v is not None}
+            if len(plans) < len(targets):
                 continue
             for target in targets:  # warm-up
                 run_wrk(target.url, plans[target.name], clients, 1, workdir)

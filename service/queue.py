@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import builtins
 import dataclasses
 import datetime as dt
 import hashlib
@@ -44,7 +45,7 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from sqlalchemy import Engine, Select, func, select, tuple_, update
+from sqlalchemy import Engine, Select, func, insert, select, tuple_, update
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
 
@@ -416,7 +417,7 @@ class JobStore:
         url = make_url(str(self.engine.url))
         on_file = url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:")
         #: the fast read path (SQLite files); None: reads go through SQLAlchemy
-        self._reads: _SQLiteReads | None = _SQLiteReads(url.database) if on_file else None
+        self._reads: _SQLiteReads | None = _SQLiteReads(str(url.database)) if on_file else None
         self.lease_seconds = float(lease_seconds)
         self.max_attempts = int(max_attempts)
 
@@ -483,7 +484,7 @@ class JobStore:
                         raise IdempotencyConflict(idempotency_key, existing["id"])
                     return JobRecord(**{k: existing[k] for k in _RECORD_FIELDS}), False
             now = utcnow()
-            values = {
+            values: dict[str, Any] = {
                 "id": str(uuid.uuid4()),
                 "process": process,
                 "status": ACCEPTED,
@@ -503,7 +504,7 @@ class JobStore:
                 "finished": None,
                 "updated": now,
             }
-            conn.execute(table.insert(), values)
+            conn.execute(insert(Job), values)
         return JobRecord(**{k: values[k] for k in _RECORD_FIELDS}), True
 
     def _new_job(self, process, inputs, digest, key, parent_id, max_attempts) -> Job:
@@ -584,13 +585,16 @@ class JobStore:
         if statuses == [] or processes == []:
             return JobPage([], 0 if count else None, None)
         by_index = processes if parent_id is None else None  # with a parent: a plain filter
-        arms = list(itertools.product(statuses or [None], by_index or [None]))
+        status_values: builtins.list[str | None] = [*statuses] if statuses else [None]
+        process_values: builtins.list[str | None] = [*by_index] if by_index else [None]
+        combos = list(itertools.product(status_values, process_values))
         want = offset + limit + 1
-        if len(arms) > MAX_LIST_ARMS:  # a pathological filter list: correct, not flat
+        arms: builtins.list[tuple[str | None, builtins.list[str] | None]]
+        if len(combos) > MAX_LIST_ARMS:  # a pathological filter list: correct, not flat
             arms = [(None, processes if parent_id is None else None)]
         else:
-            arms = [(st, [pr] if pr else None) for st, pr in arms]
-        ranges: list[list[JobRecord]]
+            arms = [(st, [pr] if pr else None) for st, pr in combos]
+        ranges: builtins.list[builtins.list[JobRecord]]
         if self._reads is not None:
             if parent_id is not None and processes is not None:
                 arms = [(st, processes) for st, _ in arms]  # a plain filter on the runs
@@ -621,11 +625,11 @@ class JobStore:
     @staticmethod
     def _list_query(
         status: str | None,
-        processes: list[str] | None,
+        processes: builtins.list[str] | None,
         parent_id: str | None,
-        parent_processes: list[str] | None,
+        parent_processes: builtins.list[str] | None,
         after: Cursor | None,
-        statuses: list[str] | None = None,
+        statuses: builtins.list[str] | None = None,
     ) -> Select:
         query = select(Job)
         if status is not None:
@@ -652,8 +656,8 @@ class JobStore:
     def _count(
         self,
         s: Session,
-        statuses: list[str] | None,
-        processes: list[str] | None,
+        statuses: builtins.list[str] | None,
+        processes: builtins.list[str] | None,
         parent_id: str | None,
     ) -> int:
         if parent_id is None and self._counted:
@@ -672,7 +676,7 @@ class JobStore:
             query = query.where(Job.parent_id == parent_id)
         return int(s.scalar(query) or 0)
 
-    def children(self, parent_id: str) -> list[JobRecord]:
+    def children(self, parent_id: str) -> builtins.list[JobRecord]:
         """All children of a sweep parent, in submission order."""
         with self._read() as s:
             rows = s.scalars(

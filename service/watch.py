@@ -16,6 +16,7 @@ followers.)
 from __future__ import annotations
 
 import asyncio
+import logging
 import sqlite3
 from dataclasses import dataclass, field
 
@@ -23,6 +24,8 @@ import anyio
 from sqlalchemy.engine import make_url
 
 from .queue import JobRecord, JobStore
+
+log = logging.getLogger("floclab.watch")
 
 #: the slowest tick (a follower asking for a shorter interval speeds it up)
 DEFAULT_TICK = 0.5
@@ -92,11 +95,16 @@ class JobWatcher:
         while any(entry.intervals for entry in self._jobs.values()):
             await asyncio.sleep(self._tick_seconds())
             self.ticks += 1
-            if not await anyio.to_thread.run_sync(self._changed_since_last_tick):
+            try:
+                if not await anyio.to_thread.run_sync(self._changed_since_last_tick):
+                    continue
+                ids = [job_id for job_id, entry in self._jobs.items() if entry.intervals]
+                self.job_reads += 1
+                fresh = await anyio.to_thread.run_sync(self.store.get_many, ids)
+            except Exception:  # a locked or vanished database: try again next tick
+                log.exception("job watcher tick failed")
+                self._version = None
                 continue
-            ids = [job_id for job_id, entry in self._jobs.items() if entry.intervals]
-            self.job_reads += 1
-            fresh = await anyio.to_thread.run_sync(self.store.get_many, ids)
             for job_id in ids:
                 entry, record = self._jobs.get(job_id), fresh.get(job_id)
                 if entry is None or record is None:

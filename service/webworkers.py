@@ -106,7 +106,7 @@ class Manager:
         from .app import ensure_paper_law
 
         self.settings = settings
-        db.migrate(settings.database_url)
+        db.migrate(str(settings.database_url))
         self.store = JobStore.from_settings(settings)
         ensure_paper_law(self.store)
         self.executor = make_executor(settings, self.store)
