@@ -67,6 +67,14 @@ CToPhi = Literal["volume", "spacing"]
 def _positive(name: str, value, *, allow_zero: bool = False) -> np.ndarray:
     """Return ``value`` as a float array; raise ValueError naming ``name`` if bad."""
     arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:  # a scalar: plain float tests (np.all costs ~5 us per call here)
+        x = float(arr)
+        if not math.isfinite(x):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+        if (x < 0) if allow_zero else (x <= 0):
+            sign = "non-negative" if allow_zero else "positive"
+            raise ValueError(f"{name} must be {sign}, got {x!r}")
+        return arr
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {value!r}")
     bad = arr < 0 if allow_zero else arr <= 0

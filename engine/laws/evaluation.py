@@ -104,11 +104,22 @@ def _log_inputs(St, Co, D, phi, rho_s, W) -> dict[str, np.ndarray]:
     logs = {}
     for name, value in raw.items():
         arr = np.asarray(value, dtype=float)
-        if not (np.all(np.isfinite(arr)) and np.all(arr > 0)):
+        # a scalar (the usual case) is tested as a float: np.all costs ~5 us a call
+        ok = (
+            (math.isfinite(float(arr)) and float(arr) > 0)
+            if arr.ndim == 0
+            else (np.all(np.isfinite(arr)) and np.all(arr > 0))
+        )
+        if not ok:
             raise ValueError(f"{name} must be finite and positive")
         logs[name] = np.log(arr)
     w = np.asarray(W, dtype=float)
-    if not (np.all(np.isfinite(w)) and np.all(w >= 0)):
+    ok = (
+        (math.isfinite(float(w)) and float(w) >= 0)
+        if w.ndim == 0
+        else (np.all(np.isfinite(w)) and np.all(w >= 0))
+    )
+    if not ok:
         raise ValueError("W must be finite and non-negative")
     logs["W1"] = np.log1p(w)
     return logs
