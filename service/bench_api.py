@@ -47,6 +47,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import socket
 import statistics
 import subprocess
@@ -573,6 +574,8 @@ def _format_row(row: dict[str, Any], named: bool = False) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
+    # a SIGTERM stops the servers this benchmark started, as Ctrl-C does
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     quiet = args.json
     figures = run(args, log=(lambda *_: None) if quiet else print)
     if quiet:
