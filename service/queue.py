@@ -412,6 +412,11 @@ class JobStore:
         else:
             self.engine = db.make_engine(str(engine_or_url))
         self._writer = db.writer(self.engine)
+        # The threads of one process queue for the write lock here, asleep,
+        # rather than in SQLite's busy handler, which polls with sleeps of up
+        # to 100 ms (the p99 of 50 concurrent submissions); other processes
+        # still meet the busy timeout.
+        self._write_lock = threading.RLock()
         #: the laws, in the same database (:mod:`floclab.service.law_store`)
         self.laws = LawStore(self.engine)
         url = make_url(str(self.engine.url))
@@ -440,7 +445,11 @@ class JobStore:
     @contextmanager
     def _write(self) -> Iterator[Session]:
         """A short BEGIN IMMEDIATE transaction, committed on success."""
-        with Session(self._writer, expire_on_commit=False) as session, session.begin():
+        with (
+            self._write_lock,
+            Session(self._writer, expire_on_commit=False) as session,
+            session.begin(),
+        ):
             yield session
 
     @contextmanager
@@ -472,7 +481,7 @@ class JobStore:
         # SQLAlchemy Core, not the ORM: a submission is one INSERT, and the
         # unit of work would cost twice the transaction itself.
         table = Job.__table__
-        with self._writer.begin() as conn:
+        with self._write_lock, self._writer.begin() as conn:
             if idempotency_key is not None:
                 existing = (
                     conn.execute(select(table).where(table.c.idempotency_key == idempotency_key))
