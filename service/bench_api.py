@@ -470,6 +470,8 @@ def _phase(
                 run_wrk(target.url, plans[target.name], clients, 1, workdir)
             for _ in range(max(1, args.repeat)):
                 for target in targets:
+                    for other in targets:  # the other server may still serve abandoned requests
+                        wait_quiet(other.pid)
                     samples[target.name].append(
                         measure(
                             target.url,
