@@ -18,6 +18,7 @@ import socket
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent.parent
@@ -46,11 +47,24 @@ def test_dockerfile_promises():
     env = _env()
     assert env["FLOCLAB_DATA_DIR"] == "/data" and env["FLOCLAB_HOST"] == "0.0.0.0"
     assert any("/health" in h for h in _instructions("HEALTHCHECK"))
+    # the image starts the README's start command, with the installed console script
     cmd = json.loads(_instructions("CMD")[-1])
-    # the README's start command, after its install step
+    assert cmd == _readme_start_command()
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts[cmd[0]] == "floclab.service.cli:main"
+
+
+def _readme_start_command() -> list[str]:
+    """The last step of the README's first shell block (its set-up: install, then start),
+    as argv, with the console script's venv path dropped (the image installs it on PATH)."""
     readme = (ROOT / "README.md").read_text()
-    assert "&& .venv/bin/floclab serve\n" in readme
-    assert cmd == ["floclab", "serve"]
+    block = re.search(r"```sh\n(.*?)\n```", readme, re.S)
+    assert block is not None, "the README has no shell block"
+    steps = [step.strip() for step in block.group(1).split("&&")]
+    assert any(step.startswith(".venv/bin/pip install") for step in steps[:-1]), steps
+    argv = shlex.split(steps[-1])
+    argv[0] = Path(argv[0]).name
+    return argv
 
 
 def _free_port() -> int:

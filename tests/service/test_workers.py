@@ -12,10 +12,11 @@ import os
 import signal
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 from floclab.engine.errors import SimulationError
-from floclab.service import db
+from floclab.service import db, workers
 from floclab.service.processes import JobStopped, Process, register
 from floclab.service.queue import JobStore
 from floclab.service.settings import Settings
@@ -296,8 +297,36 @@ def test_workers_stop_when_the_service_is_killed(service, tmp_path):
     assert back.status == "accepted" and back.attempts == 0  # released, not lost
 
 
-def test_a_worker_that_cannot_start_is_restarted_with_backoff(service):
-    pool = service(plugins=["floclab_no_such_plugin"], supervisor_seconds=0.05)
-    time.sleep(4.0)  # dies at once each time: restarts after 1 s, then 2 s
-    restarts = pool.workers()[0]["restarts"]
-    assert 1 <= restarts <= 3
+def test_a_worker_that_cannot_start_is_restarted_with_backoff(service, monkeypatch):
+    """A worker that dies idle (here: a plugin that does not exist) is restarted after
+    1, 2, 4 ... s of the supervisor's clock, and after 1 s again once it had run
+    for over a minute. The clock is the test's, the worker processes are real."""
+    clock = SimpleNamespace(now=1000.0)
+    monkeypatch.setattr(workers, "time", SimpleNamespace(monotonic=lambda: clock.now))
+    # a supervisor period of an hour: only the test's supervise_once() calls act
+    pool = service(plugins=["floclab_no_such_plugin"], supervisor_seconds=3600)
+
+    def restarts_at(now: float) -> int:
+        clock.now = now
+        pool.supervise_once()
+        return pool.workers()[0]["restarts"]
+
+    def dies() -> None:
+        wait_for(lambda: not pool.workers()[0]["alive"], 60, "the worker to die")
+
+    dies()  # started at 1000
+    assert restarts_at(1000.0) == 0  # seen dead: next start at 1001
+    assert restarts_at(1000.99) == 0
+    assert restarts_at(1001.0) == 1
+    dies()
+    assert restarts_at(1001.5) == 1  # backoff doubled: next start at 1003.5
+    assert restarts_at(1003.49) == 1
+    assert restarts_at(1003.5) == 2
+    dies()
+    assert restarts_at(1004.0) == 2  # 4 s: 1008
+    assert restarts_at(1007.99) == 2
+    assert restarts_at(1008.0) == 3
+    dies()
+    assert restarts_at(1069.0) == 3  # it ran 61 s before dying: back to 1 s, 1070
+    assert restarts_at(1069.99) == 3
+    assert restarts_at(1070.0) == 4
