@@ -145,7 +145,8 @@ class Client:
             if not response.is_success:
                 response.read()
                 self._check(response)
-            event, data = "message", []
+            event = "message"
+            data: list[str] = []
             for line in response.iter_lines():
                 if not line:
                     if data:

@@ -29,6 +29,7 @@ import threading
 import time
 import uuid
 from abc import ABC, abstractmethod
+from typing import Any
 
 from .queue import JobRecord, JobStore
 from .settings import Settings
@@ -140,8 +141,8 @@ class DaskExecutor(Executor):
         super().__init__(settings, store)
         self.client = client
         self._own_client = client is None
-        self._cluster = None
-        self._running: dict[str, tuple[str, object]] = {}  # job id -> (worker id, future)
+        self._cluster: Any = None  # a distributed.LocalCluster when made here
+        self._running: dict[str, tuple[str, Any]] = {}  # job id -> (worker id, future)
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()

@@ -29,6 +29,7 @@ the jobs in :class:`~floclab.service.law_store.LawStore` (``store.laws``).
 
 from __future__ import annotations
 
+import builtins
 import dataclasses
 import datetime as dt
 import hashlib
@@ -36,9 +37,9 @@ import json
 import uuid
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import Engine, func, select, update
+from sqlalchemy import CursorResult, Engine, func, select, update
 from sqlalchemy.orm import Session
 
 from . import db
@@ -271,7 +272,7 @@ class JobStore:
         parent_id: str | None = None,
         limit: int = 100,
         offset: int = 0,
-    ) -> tuple[list[JobRecord], int]:
+    ) -> tuple[builtins.list[JobRecord], int]:
         """Jobs newest first, filtered; returns ``(page, total matching)``."""
         query = select(Job)
         for column, value in ((Job.status, status), (Job.process, process)):
@@ -286,9 +287,9 @@ class JobStore:
             rows = s.scalars(
                 query.order_by(Job.created.desc(), Job.id).limit(limit).offset(offset)
             ).all()
-            return [_record(j) for j in rows], int(total)
+            return [_record(j) for j in rows], int(total or 0)
 
-    def children(self, parent_id: str) -> list[JobRecord]:
+    def children(self, parent_id: str) -> builtins.list[JobRecord]:
         """All children of a sweep parent, in submission order."""
         with self._read() as s:
             rows = s.scalars(
@@ -398,7 +399,7 @@ class JobStore:
                 .where(Job.id == job_id, Job.worker_id == worker_id, Job.status == RUNNING)
                 .values(**values)
             )
-            owned = result.rowcount == 1
+            owned = cast(CursorResult[Any], result).rowcount == 1  # an UPDATE's result
             if owned and progress is not None:
                 parent_id = s.scalar(select(Job.parent_id).where(Job.id == job_id))
                 if parent_id:
@@ -479,9 +480,9 @@ class JobStore:
                 .where(Job.id == job_id, Job.worker_id == worker_id, Job.status == RUNNING)
                 .values(lease_expires=past)
             )
-            return result.rowcount == 1
+            return cast(CursorResult[Any], result).rowcount == 1  # an UPDATE's result
 
-    def requeue_expired(self, now: dt.datetime | None = None) -> list[JobRecord]:
+    def requeue_expired(self, now: dt.datetime | None = None) -> builtins.list[JobRecord]:
         """Queue again the running jobs whose lease has passed (their worker died).
 
         A job that has used all its attempts is failed instead, with the
@@ -524,10 +525,10 @@ class JobStore:
         self,
         parent_id: str,
         worker_id: str,
-        children: list[tuple[str, dict]],
+        children: builtins.list[tuple[str, dict]],
         *,
         outputs: dict | None = None,
-    ) -> list[JobRecord]:
+    ) -> builtins.list[JobRecord]:
         """Insert a parent's child jobs and release the parent, in one transaction.
 
         The parent stays ``running`` without worker or lease; its progress

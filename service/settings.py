@@ -28,8 +28,8 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="FLOCLAB_", extra="ignore")
 
     data_dir: Path = Field(Path("floclab-data"), description="trajectories, plots, database")
-    database_url: str | None = Field(
-        None, description="SQLAlchemy URL; default sqlite:///<data_dir>/floclab.sqlite"
+    database_url: str = Field(
+        "", description="SQLAlchemy URL; empty: sqlite:///<data_dir>/floclab.sqlite"
     )
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
@@ -72,7 +72,7 @@ class Settings(BaseSettings):
 
     @model_validator(mode="after")
     def _defaults(self) -> Settings:
-        if self.database_url is None:
+        if not self.database_url:
             self.database_url = f"sqlite:///{Path(self.data_dir).resolve() / 'floclab.sqlite'}"
         return self
 

@@ -40,6 +40,7 @@ import time
 import traceback
 import uuid
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from .db import RUNNING
 from .settings import Settings
@@ -94,8 +95,14 @@ class _Heartbeat(threading.Thread):
                 return
 
 
+class StopFlag(Protocol):
+    """What run_one polls for a worker shutdown (an Event, or the worker's combined flag)."""
+
+    def is_set(self) -> bool: ...
+
+
 def run_one(
-    store, job, worker_id: str, settings: Settings, shutdown: threading.Event | None = None
+    store, job, worker_id: str, settings: Settings, shutdown: StopFlag | None = None
 ) -> str:
     """Run one claimed job to its end; returns what happened (for logs and tests).
 
@@ -323,6 +330,7 @@ class WorkerPool:
             daemon=True,
         )
         slot.process.start()
+        assert slot.process.pid is not None  # start() gave it one
         slot.history.append(slot.process.pid)
         log.info("worker %s started (pid %s)", slot.worker_id, slot.process.pid)
 
@@ -414,6 +422,7 @@ class WorkerPool:
         the supervisor does not spin.
         """
         proc = slot.process
+        assert proc is not None  # supervise_once passes only slots with a process
         if slot.restart_at == 0.0:
             job_id = _read(slot.current)
             log.warning(
@@ -453,6 +462,7 @@ class WorkerPool:
             slot.unowned_since = now
             return
         if now - slot.unowned_since >= self.settings.dismiss_grace_seconds:
+            assert slot.process is not None and slot.process.pid is not None  # it runs a job
             log.warning(
                 "worker %s still runs job %s (%s) after %.1f s; SIGKILL pid %s",
                 slot.worker_id,

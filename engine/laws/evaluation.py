@@ -58,7 +58,7 @@ class PowerLaw(BaseModel):
 
     def log_value(self, logs: dict[str, np.ndarray]) -> np.ndarray:
         """ln(value) for the dict of ln-inputs ``logs`` (keys INPUTS)."""
-        out = math.log(self.prefactor)
+        out: float | np.ndarray = math.log(self.prefactor)
         for key in INPUTS:
             e = self.exponents[key]
             if e != 0.0:

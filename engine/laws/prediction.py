@@ -127,6 +127,7 @@ def predict(request: PredictRequest | dict, law: FittedLaw | None = None) -> dic
         inputs = {k: dim[k] for k in ("St", "Co", "D", "phi", "rho_s", "W")}
     else:
         d = request.dimensionless
+        assert d is not None  # the request's validator asks for exactly one kind
         inputs = {k: getattr(d, k) for k in ("St", "Co", "D", "phi", "rho_s", "W")}
         T, D_p, cap = 1.0, d.D, d.N
     nmax = float(n_max(**inputs, N=cap, a1=request.a1, law=law))

@@ -139,7 +139,7 @@ def law_deviation(law: FittedLaw, records: Sequence[dict], *, n_worst: int = 5) 
     """
     cols = records_to_columns(records)
     keep_n, keep_b, _ = exclusion_masks(cols)
-    out = {}
+    out: dict[str, dict] = {}
     sims = {"N_max": cols["N"] / cols["n_f_min"], "b": cols["b"]}
     pred_n = n_max(
         cols["St"],

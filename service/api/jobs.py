@@ -23,8 +23,9 @@ from .models import JSON, JobList, JobStatus, Link, StatusInfo
 
 router = APIRouter(tags=["jobs"])
 
-PlotName = Enum("PlotName", {name: name for name in plots.PLOTS}, type=str)
-NOT_FOUND = {
+#: the plots a job may have (built from plots.PLOTS, which mypy cannot enumerate)
+PlotName = Enum("PlotName", {name: name for name in plots.PLOTS}, type=str)  # type: ignore[misc]
+NOT_FOUND: dict[int | str, dict[str, Any]] = {
     404: {"model": problems.ProblemDocument, "description": "no such job, or not available yet"}
 }
 #: the largest job-list offset (the database takes 64-bit integers; more jobs are not expected)

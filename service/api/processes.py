@@ -34,7 +34,7 @@ from .models import (
 
 router = APIRouter(tags=["processes"])
 
-PROBLEMS = {
+PROBLEMS: dict[int | str, dict[str, Any]] = {
     404: {"model": problems.ProblemDocument, "description": "no such process"},
     413: {
         "model": problems.ProblemDocument,
@@ -77,11 +77,11 @@ def _describe(process: Process) -> ProcessDescription:
             title=prop.get("title"),
             description=prop.get("description"),
             minOccurs=1 if name in required else 0,
-            schema=_resolve(prop, defs),
+            schema_=_resolve(prop, defs),
         )
         for name, prop in schema.get("properties", {}).items()
     }
-    outputs = {"result": InputDescription(title="results", schema={"type": "object"})}
+    outputs = {"result": InputDescription(title="results", schema_={"type": "object"})}
     return ProcessDescription(
         **_summary(process).model_dump(), inputs=inputs, outputs=outputs, inputSchema=schema
     )

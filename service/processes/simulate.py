@@ -51,6 +51,9 @@ def execute(inputs: dict, ctx: JobContext) -> dict:
 
     from .. import storage
 
+    if ctx.job_id is None:
+        raise ValueError("simulate writes a trajectory file named by its job: it runs as a job")
+    job_id = ctx.job_id
     scene = Scene.model_validate(inputs)
 
     def progress(fraction: float, t: float) -> None:
@@ -62,10 +65,10 @@ def execute(inputs: dict, ctx: JobContext) -> dict:
     if ctx.cancelled():  # dismissed or lost: nobody will read the trajectory
         raise JobStopped("the run completed but the job is no longer this worker's")
     # complete: written even when the worker is shutting down (run_one completes it)
-    storage.write_trajectory(result, ctx.data_dir, ctx.job_id)
+    storage.write_trajectory(result, ctx.data_dir, job_id)
     return {
         "summary": _summary(result),
-        "trajectory": storage.trajectory_relpath(ctx.job_id),
+        "trajectory": storage.trajectory_relpath(job_id),
         "n_frames": result.n_frames,
         "n_particles": result.n_particles,
         "stats": to_json(dict(result.stats)),
