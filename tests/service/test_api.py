@@ -9,6 +9,7 @@ process, so the numba engine is compiled here once, or loaded from cache).
 from __future__ import annotations
 
 import os
+import time
 import warnings
 from pathlib import Path
 
@@ -120,6 +121,22 @@ def test_health_reports_db_and_workers(client):
     body = client.get("/health").json()
     assert body["status"] == "ok" and body["db"] == "ok"
     assert body["workers"] == {"configured": 0, "alive": 0, "pids": [], "processes": []}
+
+
+def test_an_api_only_instance_queues_again_the_jobs_of_lost_workers(tmp_path):
+    """workers=0 starts no worker process, but its supervisor still requeues a job
+    whose worker stopped renewing its lease (here: a claim with a 10 ms lease)."""
+    settings = make_settings(tmp_path, supervisor_seconds=0.05)
+    with TestClient(create_app(settings)) as client:
+        job = submit(client)["jobID"]
+        store = client.app.state.store
+        assert store.claim("lost-worker", lease_seconds=0.01).id == job
+        deadline = time.monotonic() + 20
+        while store.get(job).status != "accepted" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        back = store.get(job)
+        assert back.status == "accepted" and "lost-worker stopped renewing" in back.message
+        assert client.get("/health").json()["workers"]["processes"] == []
 
 
 # ---------------------------------------------------------------- processes
