@@ -61,6 +61,8 @@ from typing import Any
 
 import httpx
 
+from .client import Client, default_token
+
 PREDICT = {"physical": {"G": 35.0, "D_p": 7e-6, "c": 0.05, "rho_p": 2500.0}, "n_f": 2.5, "n_t": 101}
 PROBE_SCENE = {"kind": "binary", "t_end": 0.05}
 #: runs of the sweep whose children ``list-parent`` pages through
@@ -93,6 +95,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--web-workers", type=int, default=None, help="API processes of the started server"
+    )
+    parser.add_argument(
+        "--probes",
+        type=int,
+        default=5,
+        help="with --url: queued jobs timed from submission to a worker's start",
     )
     parser.add_argument(
         "--baseline-python",
@@ -350,6 +358,63 @@ def fill_history(database_url: str, n: int, *, sweep_runs: int = 0) -> str | Non
     return parent_id
 
 
+# ------------------------------------------------------------ queue start
+def _stamp(text: str) -> dt.datetime:
+    return dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
+
+
+def _probe(client: Client, timeout: float = 300) -> dict:
+    """Submit one tiny job to idle workers; seconds from created to started."""
+    t0 = time.perf_counter()
+    job = client.submit("simulate", PROBE_SCENE)
+    deadline = time.monotonic() + timeout
+    while True:
+        info = client.job(job["jobID"])
+        if info["status"] != "accepted":
+            break
+        if time.monotonic() > deadline:
+            raise TimeoutError(
+                f"job {job['jobID']} not started after {timeout} s (no idle worker?)"
+            )
+        time.sleep(0.005)
+    seen = time.perf_counter() - t0
+    client.wait(job["jobID"], timeout=timeout, poll=0.05)
+    return {
+        "server_s": (_stamp(info["started"]) - _stamp(info["created"])).total_seconds(),
+        "client_s": seen,
+    }
+
+
+def _wait_idle(client: Client, timeout: float = 300) -> None:
+    deadline = time.monotonic() + timeout
+    while (
+        client.jobs(status="running", limit=1)["numberMatched"]
+        or client.jobs(status="accepted", limit=1)["numberMatched"]
+    ):
+        if time.monotonic() > deadline:
+            raise TimeoutError(
+                "the service's queue did not drain; the start-time probe needs idle workers"
+            )
+        time.sleep(0.2)
+
+
+def queue_start(url: str, probes: int) -> dict[str, Any] | None:
+    """Median seconds from submission to a worker's start, with idle workers (None: none)."""
+    with Client(url) as client:
+        if not client.health()["workers"]["alive"] or probes <= 0:
+            return None
+        _wait_idle(client)
+        _probe(client)  # a first job may pay for numba loading in a fresh worker
+        samples = [_probe(client) for _ in range(probes)]
+    server = [x["server_s"] for x in samples]
+    return {
+        "probes": probes,
+        "median_ms": 1000 * statistics.median(server),
+        "max_ms": 1000 * max(server),
+        "client_median_ms": 1000 * statistics.median(x["client_s"] for x in samples),
+    }
+
+
 # ----------------------------------------------------------------- server
 def _free_port() -> int:
     with socket.socket() as sock:
@@ -504,8 +569,6 @@ def _prepare(target: Target, token: str | None, with_sweep: bool) -> None:
 
 
 def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
-    from .client import default_token
-
     if shutil.which("wrk") is None:
         raise SystemExit(INSTALL_HINT)
     levels = [int(x) for x in str(args.concurrency).split(",") if x.strip()]
@@ -552,6 +615,14 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
             out["phases"].append({"history": args.history, "rows": rows})
         elif args.history > 0:
             log("-- history phase skipped: give --database-url of the running service")
+        out["queue_start"] = queue_start(targets[-1].url, args.probes) if args.url else None
+        if out["queue_start"]:
+            q = out["queue_start"]
+            log(
+                f"queue start (submission -> worker start, idle workers, {q['probes']} jobs): "
+                f"median {q['median_ms']:.0f} ms, max {q['max_ms']:.0f} ms "
+                f"(seen by the client after {q['client_median_ms']:.0f} ms)"
+            )
         out["loadavg_end"] = open("/proc/loadavg").read().split()[:3]
         return out
     finally:

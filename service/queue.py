@@ -43,9 +43,9 @@ import threading
 import uuid
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import Engine, Select, func, insert, select, tuple_, update
+from sqlalchemy import CursorResult, Engine, Select, func, insert, select, tuple_, update
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
 
@@ -561,7 +561,7 @@ class JobStore:
         parent_id: str | None = None,
         limit: int = 100,
         offset: int = 0,
-    ) -> tuple[list[JobRecord], int]:
+    ) -> tuple[builtins.list[JobRecord], int]:
         """Jobs newest first, filtered; returns ``(page, total matching)``.
 
         See :meth:`page` for keyset pagination (what the API's links use).
@@ -799,7 +799,7 @@ class JobStore:
                 .where(Job.id == job_id, Job.worker_id == worker_id, Job.status == RUNNING)
                 .values(**values)
             )
-            owned = result.rowcount == 1
+            owned = cast(CursorResult[Any], result).rowcount == 1  # an UPDATE's result
             if owned and progress is not None:
                 parent_id = s.scalar(select(Job.parent_id).where(Job.id == job_id))
                 if parent_id:
@@ -880,9 +880,9 @@ class JobStore:
                 .where(Job.id == job_id, Job.worker_id == worker_id, Job.status == RUNNING)
                 .values(lease_expires=past)
             )
-            return result.rowcount == 1
+            return cast(CursorResult[Any], result).rowcount == 1  # an UPDATE's result
 
-    def requeue_expired(self, now: dt.datetime | None = None) -> list[JobRecord]:
+    def requeue_expired(self, now: dt.datetime | None = None) -> builtins.list[JobRecord]:
         """Queue again the running jobs whose lease has passed (their worker died).
 
         A job that has used all its attempts is failed instead, with the
@@ -925,10 +925,10 @@ class JobStore:
         self,
         parent_id: str,
         worker_id: str,
-        children: list[tuple[str, dict]],
+        children: builtins.list[tuple[str, dict]],
         *,
         outputs: dict | None = None,
-    ) -> list[JobRecord]:
+    ) -> builtins.list[JobRecord]:
         """Insert a parent's child jobs and release the parent, in one transaction.
 
         The parent stays ``running`` without worker or lease; its progress

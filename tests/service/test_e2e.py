@@ -333,13 +333,25 @@ def test_cli_submit_sweep_status_against_the_server(server, tmp_path):
 
 
 def test_bench_api_against_the_server(server):
+    """wrk against the live server: figures for each level, the server's CPU from /proc,
+    and the queue start time of its idle workers."""
     done = floclab(
         "bench",
         "api",
+        "--url",
+        server.url,
         "--concurrency",
         "1,4",
-        "--requests",
-        "20",
+        "--duration",
+        "1",
+        "--repeat",
+        "1",
+        "--history",
+        "0",
+        "--scenarios",
+        "predict,status",
+        "--server-pid",
+        str(server.proc.pid),
         "--probes",
         "2",
         "--json",
@@ -347,8 +359,15 @@ def test_bench_api_against_the_server(server):
     )
     assert done.returncode == 0, done.stderr
     figures = json.loads(done.stdout)
-    assert [row["clients"] for row in figures["predict"]] == [1, 4]
-    assert all(
-        row["requests_per_s"] > 0 and row["p99_ms"] >= row["p50_ms"] for row in figures["predict"]
-    )
+    rows = figures["phases"][0]["rows"]
+    assert [(r["scenario"], r["clients"]) for r in rows] == [
+        ("predict", 1),
+        ("predict", 4),
+        ("status", 1),
+        ("status", 4),
+    ]
+    for row in rows:
+        assert row["requests"] >= 50 and row["requests_per_s"] > 0
+        assert row["p99_ms"] >= row["p50_ms"] > 0
+        assert 0 < row["server_cpu_ms"] < 1000  # read from /proc: the server did the work
     assert figures["queue_start"]["probes"] == 2 and figures["queue_start"]["median_ms"] >= 0
