@@ -10,14 +10,11 @@ reason in the message (pydantic's ValidationError lists ``loc`` and ``msg``).
 
 Decisions the paper leaves open (docs/model.md §12) are made here:
 
-* ``T_c`` (contact duration) defaults to 0.04 D (4e-3 for the paper's
-  D = 0.1) and ``dt = T_c / substeps`` with ``substeps = 10``. Why scale with
-  D: an impact at relative speed v peaks at overlap ~0.34 v T_c (Hertz with
-  the Ray et al. stiffness), so T_c = 0.04 D keeps it near 1.4 % of D at
-  v = 1, whatever D. Ten steps per collision reproduce e_n = 0.97 within
-  0.1 % and T_c within 0.6 %; the observables (N_f,min, b) do not change
-  between 5 and 40 steps per collision nor between T_c = 0.02 D and 0.16 D
-  (README "Numerics", `floclab study dt` and `floclab study tc`).
+* ``T_c`` (contact duration) and ``substeps`` (dt = T_c / substeps) default
+  to :func:`default_numerics`, the cheapest setting whose bias in N_f,min, b
+  and t_char stays below the seed-to-seed standard error at every corner of
+  Table 1 (`floclab bench accuracy`, docs/numerics.md). An explicit ``T_c``,
+  ``substeps`` or ``dt`` overrides it.
 * The approach speed ``u_in`` that sets the Hertz stiffness has a floor
   (``u_in_floor``, default: the speed a pair gains when cohesion pulls it
   across its whole range, sqrt(4 Co lambda / (3 m_e)), and never below 1e-3):
@@ -57,14 +54,58 @@ TABLE1_RANGES: dict[str, tuple[float, float]] = {
     "Co": (0.00015, 0.025),
 }
 
-#: default contact duration, as a fraction of D
-TC_OVER_D = 0.04
+#: default contact duration, as a fraction of D, and steps per collision
+#: (docs/numerics.md: the work-precision study behind them)
+TC_OVER_D = 0.075
+SUBSTEPS = 6
+#: the peak overlap (in D) the default T_c is chosen to stay under
+PEAK_OVERLAP = 0.02
+#: a default dt divides this time (and so the default output intervals)
+SAMPLE_QUANTUM = 0.01
 
 FRICTION = 0.15
 RESTITUTION = 0.97
 
 #: lubrication coefficient k2 = K2_SLOPE * ln(4 zeta / D) - 0.2526
 K2_SLOPES = {"paper": 0.13, "goldman": -2.0 / 15.0}
+
+
+def default_numerics(
+    D: float,
+    v_contact: float,
+    dt_limit: float,
+    T_c: float | None = None,
+    substeps: int | None = None,
+) -> tuple[float, int]:
+    """Default contact duration T_c and steps per collision (docs/numerics.md).
+
+    D: particle diameter; v_contact: the scene's approach-speed floor
+    (Scene.approach_speed_floor, the speed cohesion alone gives a pair);
+    dt_limit: the explicit stability limit (Scene.explicit_stability_limit);
+    T_c, substeps: what the user gave, kept as given.
+
+    T_c = min(TC_OVER_D, PEAK_OVERLAP / (0.34 v)) D, v = max(2/pi, v_contact):
+    an impact at speed v peaks at an overlap of about 0.34 v T_c, the flow
+    drives impacts at up to 2/pi (twice its largest speed), cohesion at up to
+    v_contact, so the peak stays below PEAK_OVERLAP = 0.02 D (40 % of the
+    failure bound). SUBSTEPS steps per collision, raised to ceil(T_c /
+    dt_limit) where the explicit tangential lubrication needs a smaller dt.
+    A default T_c is rounded down so that dt divides SAMPLE_QUANTUM = 0.01:
+    frames then land on their nominal times and the last one on t_end.
+    Why: `floclab bench accuracy` found no bias of N_f,min, b or t_char
+    beyond the seed-to-seed standard error at T_c <= 0.08 D with 6 steps at
+    any Table-1 corner, and a clear one at 0.16 D (St = 9 and Co = 1.5e-4).
+    """
+    tc = T_c
+    if tc is None:
+        v = max(2.0 / math.pi, v_contact)
+        tc = min(TC_OVER_D, PEAK_OVERLAP / (0.34 * v)) * D
+    if substeps is None:
+        need = math.ceil(tc / dt_limit * (1 + 1e-12)) if math.isfinite(dt_limit) else 1
+        substeps = max(SUBSTEPS, need)
+    if T_c is None:
+        tc = SAMPLE_QUANTUM * substeps / math.ceil(SAMPLE_QUANTUM * substeps / tc - 1e-9)
+    return tc, substeps
 
 
 class Scene(BaseModel):
@@ -102,9 +143,11 @@ class Scene(BaseModel):
 
     # numerics
     T_c: float | None = Field(
-        None, gt=0, description="contact duration (default TC_OVER_D * D = 0.04 D)"
+        None, gt=0, description="contact duration (default: default_numerics, docs/numerics.md)"
     )
-    substeps: int = Field(10, ge=4, le=10_000, description="time steps per T_c")
+    substeps: int | None = Field(
+        None, ge=4, le=10_000, description="time steps per T_c (default: default_numerics)"
+    )
     dt: float | None = Field(None, gt=0, description="time step (default T_c/substeps)")
     output_interval: float | None = Field(
         None, gt=0, description="sampling interval (default 0.5; 0.01 for binary)"
@@ -215,12 +258,26 @@ class Scene(BaseModel):
 
     @property
     def contact_time(self) -> float:
-        """T_c: the given one, or the default TC_OVER_D * D."""
-        return self.T_c if self.T_c is not None else TC_OVER_D * self.D
+        """T_c: the given one, or the default of :func:`default_numerics`."""
+        return self._numerics()[0]
+
+    @property
+    def steps_per_collision(self) -> int:
+        """substeps: the given one, or the default of :func:`default_numerics`."""
+        return self._numerics()[1]
+
+    def _numerics(self) -> tuple[float, int]:
+        return default_numerics(
+            self.D,
+            self.approach_speed_floor,
+            self.explicit_stability_limit,
+            self.T_c,
+            self.substeps,
+        )
 
     @property
     def time_step(self) -> float:
-        return self.dt if self.dt is not None else self.contact_time / self.substeps
+        return self.dt if self.dt is not None else self.contact_time / self.steps_per_collision
 
     @property
     def sample_interval(self) -> float:

@@ -23,6 +23,8 @@ REGISTRARS = ("floclab.engine.cli", "floclab.engine.cli_analysis")
 BENCHES = {
     "engine": ("floclab.engine.bench", "engine speed: particle-steps/s, one paper run"),
     "laws": ("floclab.engine.bench_laws", "law evaluation and calibration wall times"),
+    "accuracy": ("floclab.engine.bench_accuracy", "work-precision study: cost against error"),
+    "stability": ("floclab.engine.bench_stability", "hard cases at the defaults: finite, bounded"),
     "api": (
         "floclab.service.bench_api",
         "predict throughput/latency and queue start time of a running service",

@@ -1,6 +1,6 @@
 """Convergence in dt at fixed T_c, with the measured order.
 
-Reference: the same run at substeps = 640 (dt = T_c / 640). Orders are the
+Reference: the same run at substeps = 640 (dt = T_c / 640), T_c = 4e-3. Orders are the
 least-squares slopes of log(error) against log(dt) over substeps 10..80.
 """
 
@@ -16,7 +16,9 @@ def _errors(scene_kw, initials):
     for x0, u0 in initials:
 
         def run(sub, x0=x0, u0=u0):
-            s = Scene(N=2, D=0.1, t_end=0.3, output_interval=0.05, substeps=sub, **scene_kw)
+            s = Scene(
+                N=2, D=0.1, t_end=0.3, output_interval=0.05, T_c=4e-3, substeps=sub, **scene_kw
+            )
             return simulate(s, initial=InitialState(x0, u0)).positions[-1]
 
         ref = run(640)
@@ -50,6 +52,5 @@ def test_full_model_converges_at_first_order():
     crossing depends on where it falls within a step."""
     rms, order = _errors(dict(St=0.05, Co=2e-3), _initials(6))
     assert order > 0.8, (rms, order)
-    # at the default substeps = 10 the position error is below 1e-4 D
-    assert SUBSTEPS[0] == Scene.model_fields["substeps"].default
+    # at substeps = 10 the position error is below 1e-4 D
     assert rms[0] < 1e-5, rms

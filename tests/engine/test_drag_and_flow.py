@@ -49,12 +49,12 @@ def test_drag_relaxation_near_stagnation_point_matches_analytic():
 def test_single_particle_with_gravity_matches_converged_reference():
     """One settling particle in the full cellular flow against scipy's solve_ivp
     (DOP853, rtol 1e-11) of the same ODE. Tolerance 1e-6 on positions over
-    t = 3: the splitting error at dt = 2e-4 is O(dt^2) ~ 1e-8 per unit time.
+    t = 3: the splitting error at dt = 4e-4 is O(dt^2) ~ 1e-7 per unit time.
     """
     from scipy.integrate import solve_ivp
 
     St, W = 0.05, 0.5
-    scene = Scene(N=1, D=0.1, St=St, W=W, Co=0.0, t_end=3.0, output_interval=0.25)
+    scene = Scene(N=1, D=0.1, St=St, W=W, Co=0.0, t_end=3.0, output_interval=0.25, dt=4e-4)
     x0 = [0.3, 1.2]
     res = simulate(scene, initial=InitialState([x0]))
 

@@ -126,7 +126,7 @@ def test_tiny_particles_in_a_big_box_need_little_memory(tmp_path):
     code = (
         "import resource\n"
         "from floclab.engine import Scene, simulate\n"
-        "simulate(Scene(N=1, D=0.1, t_end=1e-3, output_interval=1e-3))\n"
+        "simulate(Scene(N=1, D=0.1, t_end=5e-3, output_interval=5e-3))\n"
         "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
         "simulate(Scene(N=1, D=3e-4, t_end=1e-5, output_interval=1e-5))\n"
         "simulate(Scene(N=500, Lx=1000, Ly=1000, t_end=0.004, output_interval=0.004))\n"
