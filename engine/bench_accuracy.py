@@ -133,10 +133,17 @@ def estimated_cost(task: tuple[str, float, int, int, float]) -> float:
 
 
 def load(path: Path) -> list[dict]:
+    """The runs of a JSON-lines file (gzip-compressed if it ends in .gz)."""
     if not path.exists():
         return []
+    if path.suffix == ".gz":
+        import gzip
+
+        text = gzip.decompress(path.read_bytes()).decode()
+    else:
+        text = path.read_text()
     out = []
-    for line in path.read_text().splitlines():
+    for line in text.splitlines():
         if line.strip():
             out.append(json.loads(line))
     return out
@@ -421,6 +428,45 @@ def format_table(records: list[dict], t_end: float = T_END) -> str:
     return "\n".join(lines)
 
 
+def format_setting(records: list[dict], setting: tuple[float, int], t_end: float = T_END) -> str:
+    """One setting at every case: the reference's mean +- se, the setting's bias
+    d +- combined se (z = d / se), its cost against the reference's, peak overlap."""
+    agg = aggregate(records, t_end)
+    cmp_ = compare(agg)
+    a, sub = setting
+    lines = [
+        f"T_c/D = {a:g}, {sub} steps per collision, against the reference "
+        f"T_c/D = {REFERENCE[0]:g}, {REFERENCE[1]} steps (t_end = {t_end:g}): "
+        "reference mean +- se; d = bias +- combined se [z = d/se]",
+        f"{'case':18s} {'N_f,min ref':>12s} {'d':>16s} {'b ref':>16s} {'d':>22s} "
+        f"{'t_char ref':>11s} {'d':>16s} {'cpu s':>6s} {'ref':>6s} {'ovl/D':>6s}",
+    ]
+    for case in CASES:
+        g, ref = agg.get((case, a, sub)), agg.get((case, *REFERENCE))
+        if g is None or ref is None:
+            continue
+        if g["ok"] == 0:
+            lines.append(f"{case:18s} {g['status']}: {g['errors'][0]}")
+            continue
+        cells = []
+        for obs, f in (("n_f_min", "{:.2f}"), ("b", "{:.4f}"), ("t_char", "{:.1f}")):
+            m, se = ref[obs]
+            d = cmp_[(case, a, sub)][obs]
+            cells.append("-" if m is None else f.format(m) + "+-" + f.format(se or 0))
+            if d is None:
+                cells.append("-")
+            else:
+                z = d[0] / d[1] if d[1] > 0 else 0.0
+                cells.append(f.format(d[0]) + "+-" + f.format(d[1]) + f" [{z:+.1f}]")
+        lines.append(
+            f"{case:18s} {cells[0]:>12s} {cells[1]:>16s} {cells[2]:>16s} {cells[3]:>22s} "
+            f"{cells[4]:>11s} {cells[5]:>16s} {g['cpu_seconds']:6.2f} "
+            f"{ref['cpu_seconds']:6.2f} {g['max_overlap']:6.3f}"
+            + ("" if g["status"] == "ok" else f" {g['ok']}/{g['runs']} completed")
+        )
+    return "\n".join(lines)
+
+
 def plot(records: list[dict], path: Path, t_end: float = T_END) -> None:
     """Cost (CPU s per run; particle-steps) against error (largest |bias| over
     the three observables, in units of its combined standard error), one
@@ -476,10 +522,10 @@ def plot(records: list[dict], path: Path, t_end: float = T_END) -> None:
 #: the pair from gap lambda/2 to its equilibrium gap, no contact), and a
 #: head-on impact at relative speed 1 through lubrication, contact with
 #: friction and rebound under cohesion (St = 1, Co = 2.5e-3, offset 0.2 D);
-#: sampled every T_c / 2, a whole number of steps at every even substeps
+#: sampled every T_c / 2 (pair_study), a whole number of steps at every even substeps
 PAIR_SCENES: dict[str, dict[str, Any]] = {
-    "binary": dict(kind="binary", t_end=5.0, output_interval=0.002),
-    "impact": dict(N=2, D=0.1, St=1.0, Co=2.5e-3, t_end=0.5, output_interval=0.002),
+    "binary": dict(kind="binary", t_end=5.0),
+    "impact": dict(N=2, D=0.1, St=1.0, Co=2.5e-3, t_end=0.5),
 }
 IMPACT_START = ([[0.85, 1.0], [1.05, 1.02]], [[0.5, 0.0], [-0.5, 0.0]])
 
@@ -498,37 +544,43 @@ def pair_gap(name: str, **numerics: Any) -> tuple[Any, float, Any]:
     return np.asarray(r.gap) / scene.D, time.process_time() - t0, scene
 
 
-def pair_study(substeps: Sequence[int] = (4, 6, 10, 20, 40)) -> list[dict]:
-    """Error of the gap history against substeps = 640, per substeps, T_c = 0.04 D.
+def pair_study(
+    substeps: Sequence[int] = (4, 6, 10, 20, 40), tc_over_d: Sequence[float] = (0.04, 0.075)
+) -> list[dict]:
+    """Error of the gap history against substeps = 640 at the same T_c, per substeps.
 
-    The error is the largest |gap - gap_ref| over the sampled times, in D.
+    The error is the largest |gap - gap_ref| over the sampled times, in D
+    (D = 0.1 in both scenes); T_c = 0.04 D was the old default, 0.075 D the new cap.
     """
     rows = []
     for name in PAIR_SCENES:
-        ref, _, _ = pair_gap(name, T_c=0.04 * 0.1, substeps=640)
-        for sub in substeps:
-            gap, cpu, scene = pair_gap(name, T_c=0.04 * 0.1, substeps=sub)
-            rows.append(
-                {
-                    "scene": name,
-                    "substeps": sub,
-                    "dt": scene.time_step,
-                    "max_gap_error_over_D": float(abs(gap - ref).max()),
-                    "min_gap_over_D": float(ref.min()),
-                    "cpu_seconds": cpu,
-                }
-            )
+        for a in tc_over_d:
+            ref, _, _ = pair_gap(name, T_c=a * 0.1, substeps=640, output_interval=a * 0.05)
+            for sub in substeps:
+                gap, cpu, scene = pair_gap(
+                    name, T_c=a * 0.1, substeps=sub, output_interval=a * 0.05
+                )
+                rows.append(
+                    {
+                        "scene": name,
+                        "tc_over_d": a,
+                        "substeps": sub,
+                        "dt": scene.time_step,
+                        "max_gap_error_over_D": float(abs(gap - ref).max()),
+                        "cpu_seconds": cpu,
+                    }
+                )
     return rows
 
 
 def format_pair_table(rows: list[dict]) -> str:
     lines = [
-        "two-particle scenes, T_c = 0.04 D: max |gap - gap(substeps=640)| / D",
-        f"{'scene':8s} {'substeps':>8s} {'dt':>9s} {'error/D':>10s} {'cpu s':>7s}",
+        "two-particle scenes: max |gap - gap(substeps=640, same T_c)| / D",
+        f"{'scene':8s} {'T_c/D':>6s} {'substeps':>8s} {'dt':>9s} {'error/D':>10s} {'cpu s':>7s}",
     ]
     for r in rows:
         lines.append(
-            f"{r['scene']:8s} {r['substeps']:8d} {r['dt']:9.1e} "
+            f"{r['scene']:8s} {r['tc_over_d']:6g} {r['substeps']:8d} {r['dt']:9.1e} "
             f"{r['max_gap_error_over_D']:10.2e} {r['cpu_seconds']:7.3f}"
         )
     return "\n".join(lines)
@@ -617,6 +669,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--finer", action="store_true", help=f"also the finer check {FINER}")
     parser.add_argument("--jobs", type=int, default=2, help="processes (at most 2)")
+    parser.add_argument(
+        "--summary",
+        nargs="*",
+        default=["0.075:6", "0.04:10", "0.01:20"],
+        metavar="TCD:SUB",
+        help="settings summarised case by case against the reference",
+    )
     parser.add_argument("--pairs", action="store_true", help="only the two-particle study")
     parser.add_argument(
         "--campaign",
@@ -655,6 +714,10 @@ def main(args: argparse.Namespace) -> int:
             _warm()
         records = run_study(tasks, args.out, jobs=args.jobs)
     print(format_table(records, args.t_end))
+    for item in args.summary:
+        tcd, sub = item.split(":")
+        print()
+        print(format_setting(records, (float(tcd), int(sub)), args.t_end))
     plot(records, args.png, args.t_end)
     print(f"plot: {args.png}")
     return 0

@@ -278,17 +278,24 @@ def test_bad_query_parameters_are_422(client):
     "process, inputs, limit",
     [
         ("simulate", {"N": 60, "t_end": 1}, "max_particles"),
-        ("simulate", {"N": 10, "t_end": 1000}, "max_steps"),
+        ("simulate", {"N": 10, "t_end": 1000, "dt": 4e-4}, "max_steps"),
         (
             "sweep",
             {"base": {"N": 10, "t_end": 1}, "grid": {"St": [0.1, 0.2, 0.3]}, "n_seeds": 3},
             "max_sweep_runs",
         ),
         # 2501 frames x 10 particles x 48 B = 1.2 MB of output frames > 1 MB
-        ("simulate", {"N": 10, "t_end": 1, "output_interval": 0.0004}, "max_trajectory_bytes"),
+        (
+            "simulate",
+            {"N": 10, "t_end": 1, "output_interval": 0.0004, "dt": 4e-4},
+            "max_trajectory_bytes",
+        ),
         (
             "sweep",
-            {"base": {"N": 10, "t_end": 1, "output_interval": 0.0004}, "grid": {"Co": [1e-3]}},
+            {
+                "base": {"N": 10, "t_end": 1, "output_interval": 0.0004, "dt": 4e-4},
+                "grid": {"Co": [1e-3]},
+            },
             "max_trajectory_bytes",
         ),
     ],

@@ -274,8 +274,8 @@ def test_check_limits(settings):
         check_limits("simulate", Scene(N=51, t_end=1.0), small)
     assert (err.value.limit, err.value.value, err.value.maximum) == ("max_particles", 51, 50)
     with pytest.raises(LimitError) as err:
-        check_limits("simulate", Scene(N=5, t_end=10.0), small)
-    # t_end / dt steps: 10 / 4e-4 = 25 000 with the default dt = 0.04 D / 10
+        check_limits("simulate", Scene(N=5, t_end=10.0, dt=4e-4), small)
+    # t_end / dt steps: 10 / 4e-4 = 25 000
     assert err.value.limit == "max_steps" and err.value.value == round(10.0 / 4e-4)
     sweep = SweepRequest(base={"N": 5, "t_end": 1.0}, grid={"Co": [1e-3, 2e-3, 3e-3]}, n_seeds=2)
     with pytest.raises(LimitError) as err:
@@ -289,7 +289,7 @@ def test_check_limits(settings):
 
 def test_output_frames_are_limited_by_the_default_settings(settings):
     # the reviewer's case: 5e6 frames of 2000 particles, about 480 GB of arrays
-    huge = Scene(N=2000, Lx=20, Ly=20, t_end=2000, output_interval=0.0004)
+    huge = Scene(N=2000, Lx=20, Ly=20, t_end=2000, output_interval=0.0004, dt=4e-4)
     default = Settings(data_dir=settings.data_dir)
     assert default.max_trajectory_bytes == 2_000_000_000
     with pytest.raises(LimitError) as err:
@@ -301,7 +301,7 @@ def test_output_frames_are_limited_by_the_default_settings(settings):
     sweep = SweepRequest(base={"N": 2000, "Lx": 20, "Ly": 20, "t_end": 2000}, grid={"Co": [1e-3]})
     check_limits("sweep", sweep, default)  # the default sampling (0.5) is small
     fine = SweepRequest(
-        base={"N": 10, "t_end": 1.0, "output_interval": 0.0004}, grid={"Co": [1e-3]}
+        base={"N": 10, "t_end": 1.0, "output_interval": 0.0004, "dt": 4e-4}, grid={"Co": [1e-3]}
     )
     with pytest.raises(LimitError, match="max_trajectory_bytes"):
         check_limits(
