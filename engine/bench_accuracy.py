@@ -26,9 +26,13 @@ Also two two-particle scenes (``--pairs``: SPEC 7's binary scene and a
 head-on impact): the error of the gap history against a converged
 reference (substeps = 640) versus dt at fixed T_c.
 
-Cost: a run costs ~ N t_end substeps / (T_c/D * D) particle-steps; the
-default grid is about 25 times the cost of the same cases at T_c = 0.04 D,
-10 substeps (about an hour of CPU, half of that wall on 2 processes).
+Cost: a run costs ~ N t_end substeps / (T_c/D * D) particle-steps, so the
+reference (T_c = 0.02 D, 20 steps) costs 4 times the old default
+(0.04 D, 10 steps) and the finer check 8 times. Measured: a reference run of
+the paper case 5 CPU-s, of the dense corner (N = 430) 130 CPU-s; the main
+grid is about 9.5 times the old default's cost over all cases, ~1 CPU-hour,
+the finer check another ~25 CPU-minutes, most of both at the dense corner
+(which is why the documented study ran it with a reduced grid).
 """
 
 from __future__ import annotations
@@ -63,7 +67,9 @@ SUBSTEP_SWEEP = [(0.04, s) for s in (4, 6)] + [(0.08, s) for s in (4, 6)]
 SUBSTEP_SWEEP += [(0.16, s) for s in (4, 6, 20, 40)] + [(0.32, s) for s in (4, 6)]
 REFERENCE = (0.02, 20)
 FINER = (0.01, 20)
-MAIN_GRID = sorted(set(TC_SWEEP + SUBSTEP_SWEEP + [REFERENCE]))
+#: the default at the Table-1 corners (engine/scene.py default_numerics caps T_c at 0.075 D)
+DEFAULT = (0.075, 6)
+MAIN_GRID = sorted(set(TC_SWEEP + SUBSTEP_SWEEP + [REFERENCE, DEFAULT]))
 
 OBSERVABLES = ("n_f_min", "b", "t_char")
 T_END = 200.0
@@ -272,7 +278,7 @@ def compare(agg: dict, reference: tuple[float, int] = REFERENCE) -> dict:
     return out
 
 
-def accepted(g: dict, c: dict, ref: dict, z: float = 1.0) -> bool:
+def accepted(g: dict, c: dict, ref: dict | None, z: float = 1.0) -> bool:
     """A setting passes at a case when every run completed and every
     observable's bias is below z combined standard errors (t_char: defined in
     the same runs as at the reference, or undefined in all of both)."""
@@ -617,7 +623,9 @@ def campaign_sample(points: int = 100, seeds: int = 1, lhs_seed: int = 0, jobs: 
 
     from .sweep import SweepRequest, expand
 
-    req = SweepRequest(lhs={"n": points, "seed": lhs_seed}, n_seeds=seeds, base={"t_end": T_END})
+    req = SweepRequest.model_validate(
+        {"lhs": {"n": points, "seed": lhs_seed}, "n_seeds": seeds, "base": {"t_end": T_END}}
+    )
     fields = [
         sc.model_dump(include={"D", "phi", "St", "Co", "rho_s", "W", "seed", "t_end"})
         for sc in expand(req)
@@ -648,7 +656,7 @@ def format_campaign(rows: list[dict], runs: int = 1500, cores: int = 2) -> str:
     lines.append(
         f"mean {cpu.mean():.2f} cpu-s per run (median {np.median(cpu):.2f}, max {cpu.max():.2f}); "
         f"{runs} runs on {cores} cores: {runs * cpu.mean() / cores / 60:.1f} min "
-        "(CPU time, so independent of other load)"
+        "(CPU seconds at the load of this measurement)"
     )
     return "\n".join(lines)
 
@@ -714,10 +722,12 @@ def main(args: argparse.Namespace) -> int:
             _warm()
         records = run_study(tasks, args.out, jobs=args.jobs)
     print(format_table(records, args.t_end))
-    for item in args.summary:
-        tcd, sub = item.split(":")
+    summary = [(float(i.split(":")[0]), int(i.split(":")[1])) for i in args.summary]
+    for setting in summary:
         print()
-        print(format_setting(records, (float(tcd), int(sub)), args.t_end))
+        print(format_setting(records, setting, args.t_end))
+    print()
+    print(format_trends(records, summary, args.t_end))
     plot(records, args.png, args.t_end)
     print(f"plot: {args.png}")
     return 0
