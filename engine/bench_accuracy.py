@@ -8,7 +8,7 @@ Table 1 (:data:`CASES`), t_end = 200.
 
 Chaotic runs are compared as statistics: for each case and setting the mean
 and standard error over seeds of N_f,min, b and t_char (engine/analysis.py
-fit_nf, the SPEC's fit), against the same statistics at a fine reference
+fit_nf, docs/model.md §8), against the same statistics at a fine reference
 setting (:data:`REFERENCE`, T_c = 0.02 D with 20 steps per collision). The
 reference is justified by a finer setting (:data:`FINER`, T_c = 0.01 D,
 20 steps) that must agree with it within the standard errors. The error
@@ -22,8 +22,8 @@ Every run is one line of a JSON-lines file (``--out``), written as soon as
 the run ends: an interrupted study resumes where it stopped, and the table
 and the plot are regenerated from the file alone with ``--from FILE``.
 
-Also two two-particle scenes (``--pairs``: SPEC 7's binary scene and a
-head-on impact): the error of the gap history against a converged
+Also two two-particle scenes (``--pairs``: the binary scene of
+docs/model.md §7.2 and a head-on impact): the error of the gap history against a converged
 reference (substeps = 640) versus dt at fixed T_c.
 
 Cost: a run costs ~ N t_end substeps / (T_c/D * D) particle-steps, so the
@@ -524,8 +524,8 @@ def plot(records: list[dict], path: Path, t_end: float = T_END) -> None:
 
 
 # ----------------------------------------------------------- two particles
-#: the two-particle scenes: SPEC 7's binary scene (cohesion and lubrication pull
-#: the pair from gap lambda/2 to its equilibrium gap, no contact), and a
+#: the two-particle scenes: the binary scene of docs/model.md §7.2 (cohesion and
+#: lubrication pull the pair from gap lambda/2 to its equilibrium gap, no contact), and a
 #: head-on impact at relative speed 1 through lubrication, contact with
 #: friction and rebound under cohesion (St = 1, Co = 2.5e-3, offset 0.2 D);
 #: sampled every T_c / 2 (pair_study), a whole number of steps at every even substeps
