@@ -69,6 +69,7 @@ REFERENCE = (0.02, 20)
 FINER = (0.01, 20)
 #: the default at the Table-1 corners (engine/scene.py default_numerics caps T_c at 0.075 D)
 DEFAULT = (0.075, 6)
+OLD_DEFAULT = (0.04, 10)
 MAIN_GRID = sorted(set(TC_SWEEP + SUBSTEP_SWEEP + [REFERENCE, DEFAULT]))
 
 OBSERVABLES = ("n_f_min", "b", "t_char")
@@ -507,6 +508,9 @@ def plot(records: list[dict], path: Path, t_end: float = T_END) -> None:
                     xytext=(2, 2),
                     textcoords="offset points",
                 )
+                if p[3][1:] in (DEFAULT, OLD_DEFAULT):  # the new default: star; old: square
+                    marker = "*" if p[3][1:] == DEFAULT else "s"
+                    ax.plot(p[0], p[k], marker, ms=11, mfc="none", mec="k", mew=1.0)
     for ax, label in zip(axes, ("CPU seconds per run", "particle-steps per run")):
         ax.set_xlabel("max |bias| / combined standard error (N_f,min, b, t_char)")
         ax.set_ylabel(label)
@@ -516,7 +520,8 @@ def plot(records: list[dict], path: Path, t_end: float = T_END) -> None:
     axes[0].legend(fontsize=6)
     fig.suptitle(
         f"work-precision, t_end={t_end:g}, labels T_c/D / substeps; reference "
-        f"{REFERENCE[0]} / {REFERENCE[1]}",
+        f"{REFERENCE[0]} / {REFERENCE[1]}; star: the default {DEFAULT[0]} / {DEFAULT[1]}, "
+        f"square: the old default {OLD_DEFAULT[0]} / {OLD_DEFAULT[1]}",
         fontsize=9,
     )
     fig.tight_layout()
