@@ -16,6 +16,14 @@ least_squares, trust-region reflective, b <= 0) over every frame of the run.
 ``mode='free'`` instead fits all three (N_f,int in [N_f,min, N],
 N_f,min in [1, N], b <= 0), starting from the §8 values. When
 N_f,int == N_f,min nothing decays and b is reported as 0.
+
+Settled or not. Every fit reports ``unsettled``, the fitted excess
+N_f - N_f,min at the start of the window, in flocs. Above
+:data:`UNSETTLED_THRESHOLD` (0.5 flocs, half the resolution of a count) N_f
+was still falling inside the window, so the window mean N_f,min is biased
+high and b with it: the fit says ``settled = False`` and :func:`summarize`
+adds a warning naming the excess and what to do (run longer, or
+``mode='free'``).
 """
 
 from __future__ import annotations
@@ -30,6 +38,9 @@ from scipy import optimize, stats
 
 #: the equilibrium window of docs/model.md §8 and the run length it belongs to
 EQ_WINDOW = (50.0, 200.0)
+#: fitted excess N_f - N_f,min at the window's start [flocs] above which a run
+#: had not settled (module docstring)
+UNSETTLED_THRESHOLD = 0.5
 
 
 def equilibrium_window(t_end: float) -> tuple[float, float]:
@@ -77,8 +88,9 @@ class NfFit:
     estimable); t_char: time to N/2 flocs, None when undefined (N_f,min >=
     N/2); window: (t0, t1) of N_f,min; rms: rms residual of the fit [flocs];
     mode: 'spec' or 'free'; unsettled: the fitted excess N_f - N_f,min at the
-    start of the window [flocs] — above ~0.5 N_f had not settled and the
-    window mean of docs/model.md §8 is biased high (use mode='free').
+    start of the window [flocs] — above UNSETTLED_THRESHOLD (0.5) N_f had
+    not settled and the window mean of docs/model.md §8 is biased high (run longer, or use
+    mode='free'); settled: unsettled <= UNSETTLED_THRESHOLD.
     """
 
     n_particles: int
@@ -92,8 +104,13 @@ class NfFit:
     mode: str = "spec"
     unsettled: float = 0.0
 
+    @property
+    def settled(self) -> bool:
+        return self.unsettled <= UNSETTLED_THRESHOLD
+
     def as_dict(self) -> dict:
         d = asdict(self)
+        d["settled"] = self.settled
         d["window"] = [float(self.window[0]), float(self.window[1])]
         for k in ("n_f_int", "n_f_min", "b", "rms", "unsettled"):
             d[k] = float(d[k])
@@ -338,7 +355,9 @@ def summarize(result) -> dict:
     b_se, t_char (None = undefined), fit (NfFit.as_dict()), size_distribution
     (with its log-normal mu, sigma, ks, r2), n_max (= N / n_f_min), record
     (the run's St, Co, D, phi, rho_s, W, N, n_f_min, b: one input of
-    laws.refit_law) and, for two-particle runs, gap.
+    laws.refit_law), settled (False when the fit's ``unsettled`` excess is
+    above UNSETTLED_THRESHOLD), warnings (a sentence per problem, empty when
+    none) and, for two-particle runs, gap.
     """
     t = np.asarray(result.t, dtype=float)
     n_f = np.asarray(result.n_f)
@@ -377,9 +396,29 @@ def summarize(result) -> dict:
             "seed": int(scene.seed),
         },
     }
+    out["settled"] = fit.settled
+    out["warnings"] = [] if fit.settled else [unsettled_warning(fit, t_end)]
     if result.gap is not None:
         out["gap"] = np.asarray(result.gap, dtype=float).tolist()
     return out
+
+
+def unsettled_warning(fit: NfFit, t_end: float | None = None) -> str:
+    """The sentence that flags an unsettled fit (results, analyze, plots, reports)."""
+    text = (
+        f"not settled: N_f was still falling in the equilibrium window "
+        f"(fitted excess {fit.unsettled:.3g} flocs above N_f,min at t = {fit.window[0]:g}, "
+        f"threshold {UNSETTLED_THRESHOLD:g}), so N_f,min = {fit.n_f_min:.3g} is biased high"
+    )
+    # No run length is promised: the fit of an unsettled run underestimates the
+    # time N_f takes (its N_f,min is too high), so only the length of docs/model.md §8 is named.
+    if t_end is not None and t_end < EQ_WINDOW[1]:
+        text += (
+            f"; run longer (t_end = {EQ_WINDOW[1]:g} uses the window 50..200 of docs/model.md §8)"
+        )
+    else:
+        text += "; the fit with mode='free' is less biased"
+    return text
 
 
 def _spread(values: Sequence[float]) -> dict:
@@ -429,6 +468,7 @@ def ensemble(summaries: Sequence[dict]) -> dict:
         "b": _spread([s["b"] for s in summaries]),
         "t_char": _spread([s["t_char"] for s in summaries]),
         "t_char_undefined": sum(1 for s in summaries if s["t_char"] is None),
+        "unsettled_runs": sum(1 for s in summaries if s.get("settled") is False),
         "n_max": _spread([s.get("n_max") for s in summaries]),
     }
     lognormals = [s.get("size_distribution", {}).get("lognormal") for s in summaries]

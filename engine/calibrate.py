@@ -29,8 +29,8 @@ from __future__ import annotations
 
 import csv
 import math
-import os
 from collections.abc import Callable
+from importlib import resources
 from pathlib import Path
 from typing import Literal
 
@@ -40,7 +40,7 @@ from scipy import optimize
 
 from . import closures, laws, units
 
-#: the shared laboratory series and its stated conditions (data/README.md)
+#: the laboratory series (package data, engine/data/) and its stated conditions (its README)
 LAB_FILE = "strom_lab_PS2_d50.csv"
 LAB_CONDITIONS = {
     "G": 35.0,
@@ -62,39 +62,23 @@ PAPER_START = {
 COEFFICIENTS = {"winterwerp": ("k_A", "k_B"), "kuprenas": ("k_A", "k_B"), "paper": ("a1", "a2")}
 
 
-def shared_data_dir() -> Path:
-    """Where the shared laboratory data lives.
-
-    $FLOCLAB_SHARED_DATA when set; else ``<repo>/../shared/data`` seen from
-    this file (an editable install) or from the working directory (a
-    regular install run from the repository, as CI and the README do);
-    else the first candidate, for the error message.
-    """
-    env = os.environ.get("FLOCLAB_SHARED_DATA")
-    if env:
-        return Path(env)
-    candidates = [
-        Path(__file__).resolve().parent.parent.parent / "shared" / "data",
-        Path.cwd().resolve().parent / "shared" / "data",
-        Path.cwd().resolve() / "shared" / "data",
-    ]
-    for folder in candidates:
-        if (folder / LAB_FILE).is_file():
-            return folder
-    return candidates[0]
+def lab_series_path() -> Path:
+    """The laboratory series shipped as package data (engine/data/, with its README)."""
+    return Path(str(resources.files(__package__).joinpath("data", LAB_FILE)))
 
 
 def load_lab_series(path: str | Path | None = None) -> dict:
     """The laboratory series of Strom's lab (PS2): times [s] and D16/D50/D84 [um].
 
+    ``path`` defaults to the copy installed with the package
+    (:func:`lab_series_path`), so it is found from any working folder.
     Returns {'t_s', 'D16_um', 'D50_um', 'D84_um'} as numpy arrays and
     'conditions' (LAB_CONDITIONS, SI; t0 in s, D0 in um).
     """
-    path = Path(path) if path is not None else shared_data_dir() / LAB_FILE
+    path = Path(path) if path is not None else lab_series_path()
     if not path.is_file():
         raise FileNotFoundError(
-            f"laboratory series not found at {path}: the shared/ folder must sit beside the "
-            "repository (or set FLOCLAB_SHARED_DATA)"
+            f"laboratory series not found at {path}: the installation lacks its package data"
         )
     return read_series_csv(path)
 
@@ -127,7 +111,7 @@ class CalibrationRequest(BaseModel):
     """Input of ``calibrate``. Times in s, sizes in um, everything else SI.
 
     Give the measured series (``t``, ``D``) with the physical inputs, or
-    ``use_lab_data=True`` for the shared laboratory series, whose stated
+    ``use_lab_data=True`` for the laboratory series shipped with floclab, whose stated
     conditions (G = 35 1/s, c = 0.05 kg/m^3, D_p = 7 um, rho_p = 2500,
     n_f = 2.5, water at 20 C, start t0 = 60 s at D0 = 20 um) fill every
     input not given.
@@ -154,7 +138,10 @@ class CalibrationRequest(BaseModel):
     A_H: float = Field(1e-20, gt=0, description="Hamaker constant [J] (paper law)")
     W: float | None = Field(None, ge=0, description="settling number (paper law; default Stokes)")
     t0: float | None = Field(None, ge=0, description="start time [s]; default first measured t")
-    D0: float | None = Field(None, gt=0, description="size at t0 [um]; default first measured D")
+    # below 1 cm: a larger "floc" is a unit mistake (e.g. um given as m), not a floc
+    D0: float | None = Field(
+        None, gt=0, lt=1e4, description="size at t0 [um] (< 1 cm); default first measured D"
+    )
     initial: dict[str, float] | None = Field(None, description="start values of the coefficients")
     loss: Literal["linear", "log"] = "linear"
     late_fraction: float = Field(0.1, gt=0, le=1, description="share of the span called late")

@@ -1,10 +1,14 @@
-"""Engine sub-commands of `floclab`: `run` (one scene, locally) and `study tc`.
+"""Engine sub-commands of `floclab`: `run` (one scene, locally), `export`, `study`.
 
-    floclab run SCENE.json --out RUN.h5 --summary SUMMARY.json
+    floclab run SCENE.json --out RUN.h5md --summary SUMMARY.json [--force]
+    floclab export RUN.h5md --format gsd|lammps-dump [--out FILE] [--force]
 
-SCENE.json is a Scene (see `floclab run --schema` or the README). A progress
-bar goes to stderr; Ctrl-C stops the run between chunks and still writes the
-frames done so far (marked completed = false), then exits with status 130.
+SCENE.json is a Scene (see `floclab run --schema` or the README). Progress
+goes to stderr: a bar redrawn in place on a terminal, plain lines (one per
+10 %) otherwise, so a log file holds no carriage returns. Ctrl-C stops the
+run between chunks and still writes the frames done so far (marked
+completed = false), then exits with status 130. Neither command overwrites
+an existing file without ``--force`` (exit status 2 before any work).
 """
 
 from __future__ import annotations
@@ -44,6 +48,42 @@ class ProgressBar:
         self.stream.flush()
 
 
+class ProgressLines:
+    """Progress as plain lines, one per ``step`` of the run (for logs and pipes)."""
+
+    def __init__(self, stream=sys.stderr, step: float = 0.1):
+        self.stream, self.step = stream, step
+        self.t0 = time.perf_counter()
+        self.next = step
+
+    def __call__(self, fraction: float, t: float) -> None:
+        if fraction + 1e-12 < self.next:
+            return
+        while self.next <= fraction + 1e-12:
+            self.next += self.step
+        elapsed = time.perf_counter() - self.t0
+        self.stream.write(f"progress {100 * fraction:5.1f}%  t={t:.4g}  {elapsed:.1f}s\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        pass
+
+
+def progress_reporter(stream=None):
+    """A redrawn bar when ``stream`` (default stderr) is a terminal, plain lines otherwise."""
+    stream = stream if stream is not None else sys.stderr
+    isatty = getattr(stream, "isatty", None)
+    return ProgressBar(stream) if isatty is not None and isatty() else ProgressLines(stream)
+
+
+def refuse_overwrite(path: str | Path | None, force: bool, command: str) -> bool:
+    """Print why and return True when ``path`` exists and ``--force`` was not given."""
+    if path is not None and Path(path).exists() and not force:
+        print(f"floclab {command}: {path} exists; give --force to overwrite it", file=sys.stderr)
+        return True
+    return False
+
+
 def _load_scene(path: str):
     from .scene import Scene
 
@@ -53,9 +93,6 @@ def _load_scene(path: str):
 
 def cmd_run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
-
-    from .errors import SimulationError
-    from .runner import simulate
 
     if args.schema:
         from .scene import Scene
@@ -77,13 +114,27 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"floclab run: cannot read {args.scene}: {err}", file=sys.stderr)
         return 2
 
+    if refuse_overwrite(args.out, args.force, "run") or refuse_overwrite(
+        args.summary, args.force, "run"
+    ):
+        return 2
+    if args.out and Path(args.out).suffix != ".h5md":
+        print(
+            f"floclab run: note: {args.out} does not end in .h5md, so "
+            "MDAnalysis.Universe(path) will not recognise it",
+            file=sys.stderr,
+        )
+
+    from .errors import SimulationError
+    from .runner import simulate  # after the cheap checks: it loads the numba kernels
+
     stop = {"flag": False}
 
     def on_sigint(signum, frame):
         stop["flag"] = True
 
     previous = signal.signal(signal.SIGINT, on_sigint)
-    bar = None if args.quiet else ProgressBar()
+    bar = None if args.quiet else progress_reporter()
     try:
         result = simulate(scene, progress=bar, should_stop=lambda: stop["flag"])
     except SimulationError as err:
@@ -126,6 +177,30 @@ def run_summary(result) -> dict:
     return out
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from .export import FORMATS, default_output, export
+    from .h5md import read_result
+
+    source = Path(args.run)
+    target = Path(args.out) if args.out else default_output(source, args.format)
+    if target.resolve() == source.resolve():
+        print(f"floclab export: {target} is the input file", file=sys.stderr)
+        return 2
+    if refuse_overwrite(target, args.force, "export"):
+        return 2
+    try:
+        result = read_result(source)
+    except (OSError, KeyError, ValueError) as err:
+        print(f"floclab export: cannot read {source}: {err}", file=sys.stderr)
+        return 2
+    export(result, target, args.format)
+    print(
+        f"{result.n_frames} frames of {result.n_particles} particles -> {target} "
+        f"({args.format}, {FORMATS[args.format]})"
+    )
+    return 0
+
+
 def cmd_study(args: argparse.Namespace) -> int:
     from . import studies
 
@@ -148,11 +223,28 @@ def register(subparsers) -> None:
         description="Run SCENE.json locally. Ctrl-C stops between chunks and keeps the frames.",
     )
     run.add_argument("scene", nargs="?", help="scene JSON file ('-' for stdin)")
-    run.add_argument("--out", help="trajectory file to write (H5MD, .h5)")
+    run.add_argument(
+        "--out", help="trajectory file to write (H5MD; name it RUN.h5md for MDAnalysis)"
+    )
     run.add_argument("--summary", help="JSON summary to write (n_f, t, n_f_min, b, t_char, gap)")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--force", action="store_true", help="overwrite --out / --summary files")
+    run.add_argument("--quiet", action="store_true", help="no progress output")
     run.add_argument("--schema", action="store_true", help="print the scene JSON schema and exit")
     run.set_defaults(func=cmd_run)
+
+    from .export import FORMATS
+
+    exp = subparsers.add_parser(
+        "export",
+        help="convert a trajectory for OVITO / VMD (GSD or LAMMPS dump)",
+        description="Convert RUN.h5md to a format OVITO and VMD open directly. Values stay "
+        "dimensionless (lengths in L, velocities in U0); see floclab.engine.export.",
+    )
+    exp.add_argument("run", metavar="RUN.h5md", help="trajectory written by run or the service")
+    exp.add_argument("--format", choices=list(FORMATS), required=True, help="output format")
+    exp.add_argument("--out", help="output file (default: RUN with the format's extension)")
+    exp.add_argument("--force", action="store_true", help="overwrite the output file")
+    exp.set_defaults(func=cmd_export)
 
     study = subparsers.add_parser("study", help="numerical studies of the engine")
     which = study.add_subparsers(dest="study", required=True)

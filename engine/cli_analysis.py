@@ -35,51 +35,143 @@ def register(subparsers) -> None:
     _common(p)
     p.set_defaults(func=cmd_analyze)
 
-    p = subparsers.add_parser("predict", help="floc size vs time from the fitted law")
+    p = subparsers.add_parser(
+        "predict",
+        help="floc size vs time from the fitted law",
+        epilog=UNITS_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--json-file", type=Path, help="a PredictRequest as JSON (flags then ignored)")
     p.add_argument("--server", help="service base URL: run the prediction there")
-    phys = p.add_argument_group("physical inputs (SI)")
+    phys = p.add_argument_group("physical inputs (SI, see Units below)")
     for flag, helptext in (
         ("--G", "shear rate [1/s]"),
         ("--c", "mass concentration [kg/m^3]"),
         ("--c-mg-l", "mass concentration [mg/l] (instead of --c)"),
-        ("--D-p", "primary particle diameter [m]"),
-        ("--D-p-um", "primary particle diameter [um] (instead of --D-p)"),
-        ("--rho-p", "particle density [kg/m^3] (2650)"),
-        ("--rho-f", "fluid density [kg/m^3] (998.2)"),
-        ("--mu", "dynamic viscosity [Pa s] (1e-3)"),
-        ("--A-H", "Hamaker constant [J] (1e-20)"),
-        ("--W", "settling number (default: Stokes)"),
+        ("--D-p", "primary particle diameter D_p [m]"),
+        ("--D-p-um", "primary particle diameter D_p [um] (instead of --D-p)"),
+        ("--rho-p", "particle density rho_p [kg/m^3] (default 2650)"),
+        ("--rho-f", "fluid density rho_f [kg/m^3] (default 998.2)"),
+        ("--mu", "dynamic viscosity mu [Pa s] (default 1e-3)"),
+        ("--A-H", "Hamaker constant A_H [J] (default 1e-20)"),
+        ("--W", "settling number W [-] (default: from the Stokes settling velocity)"),
     ):
         phys.add_argument(flag, type=float, help=helptext)
-    dim = p.add_argument_group("dimensionless inputs (instead of physical)")
-    for flag in ("--St", "--Co", "--D", "--phi", "--rho-s", "--N"):
-        dim.add_argument(flag, type=float)
-    p.add_argument("--n-f", type=float, default=2.0, help="fractal dimension (2)")
-    p.add_argument("--a1", type=float, default=1.0)
-    p.add_argument("--a2", type=float, default=1.0)
-    p.add_argument("--law", default="paper", help="law id (local: only 'paper')")
-    p.add_argument("--t", type=float, nargs="+", help="output times (s, or model units)")
-    p.add_argument("--n-t", type=int, default=11, help="points of the default time grid")
-    p.add_argument("--D-0", type=float, help="initial floc size (m, or units of L)")
+    dim = p.add_argument_group("dimensionless inputs (instead of physical; model units)")
+    for flag, helptext in (
+        ("--St", "Stokes number St [-]"),
+        ("--Co", "cohesive number Co [-]"),
+        ("--D", "particle diameter D [L] (by the vortex size L)"),
+        ("--phi", "pseudo volume fraction phi [-]"),
+        ("--rho-s", "density ratio rho_s = rho_p / rho_f [-]"),
+        ("--N", "particles in the simulation box N [-] (caps N_max; omit for a suspension)"),
+    ):
+        dim.add_argument(flag, type=float, help=helptext)
+    p.add_argument("--n-f", type=float, default=2.0, help="fractal dimension n_f [-] (default 2)")
+    p.add_argument(
+        "--a1", type=float, default=1.0, help="calibration factor a1 of N_max [-] (default 1)"
+    )
+    p.add_argument(
+        "--a2", type=float, default=1.0, help="calibration factor a2 of b [-] (default 1)"
+    )
+    p.add_argument("--law", default="paper", help="law id [-] (local: only 'paper')")
+    p.add_argument(
+        "--t",
+        type=float,
+        nargs="+",
+        help="output times [s] (physical inputs) or [L/U0] (dimensionless inputs)",
+    )
+    p.add_argument(
+        "--n-t", type=int, default=11, help="points of the default time grid [-] (default 11)"
+    )
+    p.add_argument(
+        "--D-0",
+        type=float,
+        help="initial floc size D_0 [m] (physical inputs) or [L] (dimensionless inputs)",
+    )
     _common(p)
     p.set_defaults(func=cmd_predict)
 
-    p = subparsers.add_parser("calibrate", help="fit a floc-size model to a measured series")
-    p.add_argument("--model", choices=["winterwerp", "kuprenas", "paper", "all"], default="all")
+    p = subparsers.add_parser(
+        "calibrate",
+        help="fit a floc-size model to a measured series",
+        epilog=UNITS_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--model",
+        choices=["winterwerp", "kuprenas", "paper", "all"],
+        default="all",
+        help="model to fit [-]: k_A', k_B' of Winterwerp or Kuprenas, a1, a2 of the paper's "
+        "law, or all three (default)",
+    )
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--lab-data", action="store_true", help="the shared laboratory series")
-    src.add_argument("--csv", type=Path, help="CSV with Time_min|t_s and D50_micron|D_um")
-    for flag in ("--G", "--c", "--D-p", "--rho-p", "--n-f", "--c2", "--t0", "--D0", "--F-y"):
-        p.add_argument(flag, type=float)
-    p.add_argument("--loss", choices=["linear", "log"], default="linear")
+    src.add_argument(
+        "--lab-data",
+        action="store_true",
+        help="the laboratory series shipped with floclab (Strom's lab, PS2; its conditions "
+        "fill every input not given)",
+    )
+    src.add_argument(
+        "--csv",
+        type=Path,
+        help="CSV of a measured series: time column Time_min [min] or t_s [s], size column "
+        "D50_micron or D_um [um]",
+    )
+    for flag, helptext in CALIBRATE_FLAGS:
+        p.add_argument(flag, type=float, help=helptext)
+    p.add_argument(
+        "--loss",
+        choices=["linear", "log"],
+        default="linear",
+        help="residuals [-]: model - measured in um (linear) or ln(model / measured) (log)",
+    )
     _common(p)
     p.set_defaults(func=cmd_calibrate)
+
+
+#: One unit convention for every flag of predict and calibrate (also docs/analysis.md).
+UNITS_EPILOG = """\
+Units: every physical flag is in SI base units (m, s, kg/m^3, 1/s, N, J,
+Pa s); a flag in another unit says so in its name (--D-p-um, --c-mg-l,
+--D0-um). [-] marks a dimensionless number; dimensionless inputs (--St, ...)
+are in model units (lengths in L, times in L/U0). Tables print floc sizes in
+um and times in s, with the unit in each column's name.
+"""
+
+#: how the table names the coefficients (the docs' symbols; JSON keys stay k_A, k_B)
+COEFFICIENT_NAMES = {"k_A": "k_A'", "k_B": "k_B'"}
+
+#: calibrate's physical flags (dest name -> CalibrationRequest field in calibration_requests)
+CALIBRATE_FLAGS = (
+    ("--G", "shear rate G [1/s]"),
+    ("--c", "mass concentration c [kg/m^3]"),
+    ("--c-mg-l", "mass concentration c [mg/l] (instead of --c)"),
+    ("--D-p", "primary particle diameter D_p [m]"),
+    ("--D-p-um", "primary particle diameter D_p [um] (instead of --D-p)"),
+    ("--rho-p", "particle density rho_p [kg/m^3] (default 2650)"),
+    ("--n-f", "fractal dimension n_f [-] (default 2)"),
+    ("--c2", "Kuprenas c2 [-] in q = q0 + c2 D/eta (default 1.5)"),
+    ("--t0", "start time t0 of the model [s] (default: the first measurement)"),
+    ("--D0", "floc size D0 at t0 [m] (default: the first measurement)"),
+    ("--D0-um", "floc size D0 at t0 [um] (instead of --D0)"),
+    ("--F-y", "floc yield strength F_y [N] (default 1e-10)"),
+)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--plot-dir", type=Path, help="write PNG figures into this folder")
+
+
+def _either(args, si: str, other: str, factor: float, what: str) -> float | None:
+    """The SI value of a flag given in SI (``si``) or in another unit (``other``)."""
+    a, b = getattr(args, si), getattr(args, other)
+    if a is not None and b is not None:
+        raise ValueError(
+            f"give {what} once: --{si.replace('_', '-')} or --{other.replace('_', '-')}"
+        )
+    return a if a is not None else (b * factor if b is not None else None)
 
 
 def _fail(err: Exception, err_out: TextIO) -> int:
@@ -140,6 +232,7 @@ def analyze_results(results, names=None, *, as_json=False, plot_dir=None, out=sy
                 ("b", s["b"]),
                 ("t_char", s["t_char"]),
                 ("unsettled at window [flocs]", s["fit"]["unsettled"]),
+                ("settled", "yes" if s["settled"] else "NO"),
                 ("N_max = N/N_f,min", s["n_max"]),
                 ("log-normal mu", ln["mu"]),
                 ("log-normal sigma", ln["sigma"]),
@@ -147,6 +240,8 @@ def analyze_results(results, names=None, *, as_json=False, plot_dir=None, out=sy
             ],
             out,
         )
+        for w in s.get("warnings", []):
+            print(f"warning: {w}", file=out)
     if "ensemble" in report:
         e = report["ensemble"]
         print(f"== ensemble of {e['n_runs']} runs (mean +- std)", file=out)
@@ -155,6 +250,7 @@ def analyze_results(results, names=None, *, as_json=False, plot_dir=None, out=sy
             if key in e and e[key]["n"]:
                 rows.append((key, f"{e[key]['mean']:.6g} +- {e[key]['std']:.3g} (n={e[key]['n']})"))
         rows.append(("t_char undefined", e["t_char_undefined"]))
+        rows.append(("runs not settled", e["unsettled_runs"]))
         _table(rows, out)
     return report
 
@@ -204,14 +300,8 @@ def predict_body(args) -> dict:
         "A_H": args.A_H,
         "W": args.W,
     }
-    phys["c"] = (
-        args.c if args.c is not None else (args.c_mg_l * 1e-3 if args.c_mg_l is not None else None)
-    )
-    phys["D_p"] = (
-        args.D_p
-        if args.D_p is not None
-        else (args.D_p_um * 1e-6 if args.D_p_um is not None else None)
-    )
+    phys["c"] = _either(args, "c", "c_mg_l", 1e-3, "the concentration")
+    phys["D_p"] = _either(args, "D_p", "D_p_um", 1e-6, "D_p")
     body["physical"] = {k: v for k, v in phys.items() if v is not None}
     return body
 
@@ -299,20 +389,22 @@ def calibration_requests(args) -> list[dict]:
 
     models = ["winterwerp", "kuprenas", "paper"] if args.model == "all" else [args.model]
     base: dict = {"loss": args.loss}
-    for flag, key in (
-        ("G", "G"),
-        ("c", "c"),
-        ("D_p", "D_p"),
-        ("rho_p", "rho_p"),
-        ("n_f", "n_f"),
-        ("c2", "c2"),
-        ("t0", "t0"),
-        ("D0", "D0"),
-        ("F_y", "F_y"),
-    ):
-        v = getattr(args, flag)
-        if v is not None:
-            base[key] = v
+    # The CLI takes SI (UNITS_EPILOG); the request keeps its own units (D0 in um).
+    values = {
+        "G": args.G,
+        "c": _either(args, "c", "c_mg_l", 1e-3, "the concentration"),
+        "D_p": _either(args, "D_p", "D_p_um", 1e-6, "D_p"),
+        "rho_p": args.rho_p,
+        "n_f": args.n_f,
+        "c2": args.c2,
+        "t0": args.t0,
+        "F_y": args.F_y,
+    }
+    D0_m = _either(args, "D0", "D0_um", 1e-6, "D0")
+    if D0_m is not None and D0_m >= 1e-2:
+        raise ValueError(f"--D0 is in m (SI): {D0_m:g} m is no floc size; in um use --D0-um")
+    values["D0"] = None if D0_m is None else D0_m * 1e6
+    base.update({k: v for k, v in values.items() if v is not None})
     if args.lab_data:
         base["use_lab_data"] = True
     else:
@@ -351,7 +443,7 @@ def cmd_calibrate(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) 
                 else ""
             )
             print(
-                f"{r['model'] if i == 0 else '':<11} {k:<4} {v:>12.5g} "
+                f"{r['model'] if i == 0 else '':<11} {COEFFICIENT_NAMES.get(k, k):<4} {v:>12.5g} "
                 f"{r['standard_errors'][k]:>11.3g} {tail}",
                 file=out,
             )

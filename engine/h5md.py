@@ -1,4 +1,9 @@
-"""Trajectories as H5MD 1.1 files: one file per run, written atomically.
+"""Trajectories as H5MD 1.1 files (``.h5md``): one file per run, written atomically.
+
+Open one with MDAnalysis in one line (the extension selects its H5MD reader)::
+
+    import MDAnalysis
+    u = MDAnalysis.Universe("run.h5md")     # positions in L, time in L/U0
 
 Layout (H5MD 1.1, https://www.nongnu.org/h5md/h5md.html)::
 
@@ -7,19 +12,22 @@ Layout (H5MD 1.1, https://www.nongnu.org/h5md/h5md.html)::
         /creator                +name = "floclab", +version
     /particles/trajectory
         /box                    +dimension = 3, +boundary = [periodic]*3
-            /edges              step, time, value (F, 3) = [Lx, Ly, 1]
-        /position               step (F,), time (F,), value (F, N, 3), z = 0
-        /velocity               step, time, value (F, N, 3), v_z = 0
+            /edges              step, time, value (F, 3) +unit = [Lx, Ly, 1]
+        /position               step (F,), time (F,) +unit, value (F, N, 3) +unit, z = 0
+        /velocity               step, time, value (F, N, 3) +unit, v_z = 0
         /omega                  step, time, value (F, N)   angular velocity about z
         /floc_label             step, time, value (F, N)   int32 floc labels
     /observables
+        /dt                     step, time, value (F,)     time between frames (L/U0)
         /n_f                    step, time, value (F,)     number of flocs N_f(t)
         /floc_sizes             step, time, value (F, M)   particles per floc,
                                                            by label, padded with -1
         /forces/<component>     step, time, value (F, 2)   binary scene only
         /gap                    step, time, value (F,)     two-particle scenes only
     /parameters                 +scene_json, one attribute per scene field,
-                                +completed, +stats_json, +derived_json
+                                +completed, +stats_json, +derived_json,
+                                +time_step (integration dt), +frame_interval,
+                                +units (what the numbers are)
 
 Choices and why:
 
@@ -29,10 +37,28 @@ Choices and why:
   marked periodic like the others (MDAnalysis supports fully periodic or
   fully open boxes only). :func:`read_result` drops z again.
 * **The particle group is called "trajectory"**, the name MDAnalysis's own
-  writer uses, so ``MDAnalysis.Universe(path, format="H5MD",
-  convert_units=False)`` works without a topology file. All quantities are
-  dimensionless (docs/model.md §1.1), so there are no H5MD unit attributes and
-  MDAnalysis must be told ``convert_units=False``.
+  writer uses, and the file ends in ``.h5md``, the extension from which
+  MDAnalysis picks its H5MD reader and builds a minimal topology (N
+  particles, no names: it warns that it cannot guess atom types and
+  masses; that is expected). Under another name (older floclab files
+  ended in ``.h5``) rename it, or load it into an empty universe:
+  ``u = Universe.empty(n); u.load_new(path, format="H5MD")`` (and
+  ``convert_units=False`` for those older files, which have no units).
+* **Unit attributes that make MDAnalysis convert nothing.** MDAnalysis's
+  reader refuses a file without ``unit`` attributes on the time, position,
+  velocity and box datasets (it converts everything to its base units, Å
+  and ps), and H5MD has no unit string for "dimensionless". All floclab
+  quantities are dimensionless (lengths by the vortex size L, times by
+  L/U0, velocities by U0; docs/model.md §1.1), so the file declares MDAnalysis's
+  base units themselves (``Angstrom``, ``ps``, ``Angstrom ps-1``): the
+  conversion is then the identity and the numbers MDAnalysis shows are
+  floclab's dimensionless values. They are **not** ångström and
+  picoseconds; ``/parameters`` attribute ``units`` says so in words, for
+  any other reader.
+* **The time between frames** is the observable ``dt`` (one entry per
+  frame, all equal): MDAnalysis's H5MD reader takes ``ts.data["dt"]`` from
+  the observables and otherwise warns "no dt information, set to 1.0 ps".
+  The integration time step is ``/parameters`` attribute ``time_step``.
 * **Box edges are time-dependent** (one row per frame, all equal) because
   MDAnalysis reads ``box/edges/value[frame]``. The ``step`` and ``time``
   datasets are written once and hard-linked into every element (H5MD
@@ -61,6 +87,16 @@ from .scene import Scene
 H5MD_VERSION = (1, 1)
 GROUP = "trajectory"
 Z_EDGE = 1.0
+#: the file extension (MDAnalysis selects its H5MD reader from it)
+EXTENSION = ".h5md"
+#: H5MD unit strings equal to MDAnalysis's base units, so that its reader converts
+#: nothing: the stored numbers stay dimensionless (module docstring)
+IDENTITY_UNITS = {"length": "Angstrom", "time": "ps", "velocity": "Angstrom ps-1"}
+UNITS_NOTE = (
+    "dimensionless (docs/model.md §1.1): lengths in L (vortex size), times in L/U0, velocities in U0. "
+    "The H5MD unit attributes name MDAnalysis's base units (Angstrom, ps) only so that its "
+    "reader opens the file without converting; the values are not in those units."
+)
 
 
 def _floclab_version() -> str:
@@ -160,21 +196,27 @@ def _write(f: h5py.File, result: Result) -> None:
     time = traj.create_dataset("position/time", data=np.asarray(result.t, dtype=np.float64))
     position = _with_z(np.asarray(result.positions, dtype=np.float64))
     traj["position"].create_dataset("value", data=position, **_compressed(position))
+    time.attrs["unit"] = IDENTITY_UNITS["time"]
+    traj["position/value"].attrs["unit"] = IDENTITY_UNITS["length"]
 
     box = traj.create_group("box")
     box.attrs["dimension"] = np.int32(3)
     box.attrs["boundary"] = np.array([b"periodic"] * 3)
     edges = np.tile(np.array([scene.Lx, scene.Ly, Z_EDGE]), (frames, 1))
     _element(box, "edges", edges, step, time)
+    box["edges/value"].attrs["unit"] = IDENTITY_UNITS["length"]
 
     velocity = _with_z(np.asarray(result.velocities, dtype=np.float64))
     _element(traj, "velocity", velocity, step, time, **_compressed(velocity))
+    traj["velocity/value"].attrs["unit"] = IDENTITY_UNITS["velocity"]
     omega = np.asarray(result.omega, dtype=np.float64)
     _element(traj, "omega", omega, step, time, **_compressed(omega))
     labels = np.asarray(result.labels, dtype=np.int32)
     _element(traj, "floc_label", labels, step, time, **_compressed(labels))
 
     obs = f.create_group("observables")
+    frame_interval = scene.steps_per_sample * scene.time_step
+    _element(obs, "dt", np.full(frames, frame_interval), step, time)
     n_f = np.asarray(result.n_f, dtype=np.int32)
     _element(obs, "n_f", n_f, step, time)
     sizes = _floc_sizes(labels, n_f)
@@ -195,6 +237,9 @@ def _write(f: h5py.File, result: Result) -> None:
     params.attrs["completed"] = bool(result.completed)
     params.attrs["stats_json"] = json.dumps(result.stats, default=float)
     params.attrs["derived_json"] = json.dumps(scene.derived(), default=float)
+    params.attrs["time_step"] = float(scene.time_step)
+    params.attrs["frame_interval"] = float(frame_interval)
+    params.attrs["units"] = UNITS_NOTE
 
 
 def read_result(path: str | Path) -> Result:

@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 from scipy import stats
 
 from . import laws
-from .analysis import nf_model
+from .analysis import UNSETTLED_THRESHOLD, nf_model
 
 
 def _png(fig: Figure, path: str | Path | None) -> bytes:
@@ -37,9 +37,17 @@ def _get(obj, key):
 
 
 def plot_nf(t, n_f, fit=None, *, title: str = "", path=None) -> bytes:
+    """PNG of :func:`nf_figure`."""
+    return _png(nf_figure(t, n_f, fit, title=title), path)
+
+
+def nf_figure(t, n_f, fit=None, *, title: str = "") -> Figure:
     """N_f(t) (model time) with the fitted exponential and the equilibrium window.
 
-    ``fit``: an NfFit or its as_dict(); omitted: data only.
+    ``fit``: an NfFit or its as_dict(); omitted: data only. A fit whose
+    ``unsettled`` excess is above analysis.UNSETTLED_THRESHOLD is stamped
+    "NOT SETTLED" in red, with the excess, so the figure cannot pass for
+    an equilibrium.
     """
     t = np.asarray(t, dtype=float)
     fig = Figure(figsize=(6, 4))
@@ -61,11 +69,26 @@ def plot_nf(t, n_f, fit=None, *, title: str = "", path=None) -> bytes:
             ax.axvline(
                 t[0] + t_char, color="C2", ls="--", lw=1, label=f"$t_{{char}}$ = {t_char:.3g}"
             )
+        unsettled = float((fit.get("unsettled") if isinstance(fit, dict) else fit.unsettled) or 0.0)
+        if unsettled > UNSETTLED_THRESHOLD:
+            ax.text(
+                0.5,
+                0.97,
+                f"NOT SETTLED: N_f still {unsettled:.3g} flocs above $N_{{f,min}}$ at "
+                f"t = {w[0]:g}\n$N_{{f,min}}$ and b are biased; run longer",
+                transform=ax.transAxes,
+                ha="center",
+                va="top",
+                color="C3",
+                fontsize=9,
+                fontweight="bold",
+                bbox={"facecolor": "white", "edgecolor": "C3", "alpha": 0.9},
+            )
     ax.set_xlabel("t (L/U0)")
     ax.set_ylabel("$N_f$")
     ax.set_title(title or "number of flocs")
-    ax.legend(fontsize=8)
-    return _png(fig, path)
+    ax.legend(fontsize=8, loc="lower left")
+    return fig
 
 
 def plot_size_distribution(fsd: dict, *, title: str = "", path=None) -> bytes:

@@ -3,8 +3,14 @@
 Layout of ``data_dir``::
 
     floclab.sqlite            job database (default URL)
-    trajectories/<job>.h5     one H5MD 1.1 trajectory per simulate job
+    trajectories/<job>.h5md   one H5MD 1.1 trajectory per simulate job
     plots/<job>/<name>.png    plots of a run, made on demand
+
+Trajectories end in ``.h5md``, the extension from which MDAnalysis picks
+its H5MD reader (``MDAnalysis.Universe(path)``). Data folders written by
+older versions hold ``trajectories/<job>.h5``: those files stay readable
+and downloadable (:func:`existing_trajectory_path` falls back to them), so
+no migration is needed; renaming them to ``.h5md`` is harmless.
 
 Trajectories are written by :func:`floclab.engine.h5md.write_result`, which
 writes a temporary file in the same folder and renames it, so a file that
@@ -20,18 +26,35 @@ from pathlib import Path
 
 TRAJECTORIES = "trajectories"
 PLOTS = "plots"
+#: the extension of trajectories (engine.h5md.EXTENSION)
+SUFFIX = ".h5md"
+#: the extension older versions wrote; still read
+LEGACY_SUFFIX = ".h5"
 
 
 def trajectory_path(data_dir: str | Path, job_id: str) -> Path:
     """Absolute path of the trajectory file of a job (it may not exist yet)."""
     _check_id(job_id)
-    return Path(data_dir).resolve() / TRAJECTORIES / f"{job_id}.h5"
+    return Path(data_dir).resolve() / TRAJECTORIES / f"{job_id}{SUFFIX}"
+
+
+def existing_trajectory_path(data_dir: str | Path, job_id: str) -> Path:
+    """The job's trajectory file: the ``.h5md`` one, else an older ``.h5`` one if present.
+
+    Returns the ``.h5md`` path when neither exists (callers test ``is_file()``).
+    """
+    path = trajectory_path(data_dir, job_id)
+    if not path.is_file():
+        legacy = path.with_suffix(LEGACY_SUFFIX)
+        if legacy.is_file():
+            return legacy
+    return path
 
 
 def trajectory_relpath(job_id: str) -> str:
     """The path stored in a job's outputs, relative to the data folder."""
     _check_id(job_id)
-    return f"{TRAJECTORIES}/{job_id}.h5"
+    return f"{TRAJECTORIES}/{job_id}{SUFFIX}"
 
 
 def plots_dir(data_dir: str | Path, job_id: str) -> Path:
@@ -56,12 +79,14 @@ def read_trajectory(data_dir: str | Path, job_id: str):
     """The Result stored for a job (FileNotFoundError when there is none)."""
     from floclab.engine.h5md import read_result
 
-    return read_result(trajectory_path(data_dir, job_id))
+    return read_result(existing_trajectory_path(data_dir, job_id))
 
 
 def delete_job_files(data_dir: str | Path, job_id: str) -> None:
     """Remove a job's trajectory and plots (missing files are fine)."""
-    trajectory_path(data_dir, job_id).unlink(missing_ok=True)
+    path = trajectory_path(data_dir, job_id)
+    path.unlink(missing_ok=True)
+    path.with_suffix(LEGACY_SUFFIX).unlink(missing_ok=True)
     shutil.rmtree(Path(data_dir).resolve() / PLOTS / job_id, ignore_errors=True)
 
 

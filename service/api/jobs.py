@@ -15,7 +15,7 @@ from fastapi.responses import FileResponse, StreamingResponse
 from .. import problems
 from ..queue import JobRecord
 from ..settings import Settings
-from ..storage import plots_dir, trajectory_path
+from ..storage import existing_trajectory_path, plots_dir
 from . import plots
 from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep
 from .links import TRAJECTORY_PROCESSES, job_links
@@ -151,7 +151,7 @@ def _trajectory(job: JobRecord, settings: Settings) -> Path:
             f"job {job.id} is a {job.process} job; only simulate jobs have a trajectory"
         )
     require_successful(job)
-    path = trajectory_path(settings.data_dir, job.id)
+    path = existing_trajectory_path(settings.data_dir, job.id)
     if not path.is_file():  # pragma: no cover - a successful run always wrote it
         raise problems.not_found(f"the trajectory of job {job.id} is missing from the data folder")
     return path
@@ -166,9 +166,8 @@ def _trajectory(job: JobRecord, settings: Settings) -> Path:
 def trajectory(job: JobDep, settings: SettingsDep) -> FileResponse:
     # The file is written under a temporary name and renamed when complete,
     # and is served only once the job is successful: a partial file is never visible.
-    return FileResponse(
-        _trajectory(job, settings), media_type="application/x-hdf5", filename=f"{job.id}.h5"
-    )
+    path = _trajectory(job, settings)
+    return FileResponse(path, media_type="application/x-hdf5", filename=f"{job.id}.h5md")
 
 
 @router.get(

@@ -277,7 +277,7 @@ def test_calibrate_command(tmp_path):
             "--t0",
             "60",
             "--D0",
-            "20",
+            "20e-6",
             "--json",
         ]
     )

@@ -475,8 +475,8 @@ def test_partial_trajectory_is_never_visible(client, settings):
     assert store.claim("test-worker").id == job  # running, nothing written yet
     folder = Path(settings.data_dir) / "trajectories"
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / f".{job}.h5.part").write_bytes(b"half a file")
-    (folder / f"{job}.h5").write_bytes(b"renamed but the job is not finished")
+    (folder / f".{job}.h5md.part").write_bytes(b"half a file")
+    (folder / f"{job}.h5md").write_bytes(b"renamed but the job is not finished")
     assert_problem(client.get(f"/jobs/{job}/trajectory"), 404)
 
 
@@ -557,10 +557,18 @@ def test_finished_simulation_serves_results_trajectory_and_plots(client, setting
 
     r = client.get(f"/jobs/{job}/trajectory")
     assert r.status_code == 200 and r.headers["content-type"] == "application/x-hdf5"
-    path = Path(settings.data_dir) / "download.h5"
+    assert f'filename="{job}.h5md"' in r.headers["content-disposition"]
+    path = Path(settings.data_dir) / "download.h5md"
     path.write_bytes(r.content)
     with h5py.File(path, "r") as f:
         assert f["particles/trajectory/position/value"].shape[1:] == (8, 3)
+    # a data folder of an older version holds <job>.h5: still served
+    stored = Path(settings.data_dir) / "trajectories" / f"{job}.h5md"
+    assert stored.is_file()
+    stored.rename(stored.with_suffix(".h5"))
+    again = client.get(f"/jobs/{job}/trajectory")
+    assert again.status_code == 200 and again.content == r.content
+    stored.with_suffix(".h5").rename(stored)
 
     for name in ("nf", "sizes"):
         r = client.get(f"/jobs/{job}/plots/{name}.png")

@@ -25,16 +25,16 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import pytest
+from floclab.engine.calibrate import lab_series_path
 from floclab.service.client import ApiError, Client
 
 pytestmark = pytest.mark.slow
 
-LAB_SERIES = (
-    Path(__file__).resolve().parents[2].parent / "shared" / "data" / "strom_lab_PS2_d50.csv"
-)
+LAB_SERIES = lab_series_path()
 SCENE = {"N": 12, "t_end": 4.0, "seed": 1}
 #: ~10 M steps of 20 particles: runs for seconds, long enough to act on it mid-run
 SLOW_SCENE = {"N": 20, "t_end": 5.0, "substeps": 8000, "seed": 2}
@@ -166,7 +166,13 @@ def test_simulation_followed_to_success_and_its_trajectory(client, tmp_path):
     results = client.results(job)
     assert results["n_particles"] == 12 and results["summary"]["n_f"][0] == 12
 
-    path = client.download_trajectory(job, tmp_path / "run.h5")
+    path = client.download_trajectory(job, tmp_path / "run.h5md")
+    mda = pytest.importorskip("MDAnalysis")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the topology guesser: no atom names in H5MD
+        universe = mda.Universe(str(path))  # the README's one-liner
+    assert universe.trajectory.n_frames == results["n_frames"]
+    assert universe.trajectory.dt == pytest.approx(results["summary"]["t"][1])
     with h5py.File(path, "r") as f:
         position = f["particles/trajectory/position/value"][()]
         assert position.shape == (results["n_frames"], 12, 3)

@@ -50,7 +50,7 @@ def ensemble():
 
 
 def test_round_trip(tmp_path, ensemble):
-    path = write_result(ensemble, tmp_path / "run.h5")
+    path = write_result(ensemble, tmp_path / "run.h5md")
     back = read_result(path)
     assert back.scene == ensemble.scene
     for name in ("t", "positions", "velocities", "omega", "labels", "n_f"):
@@ -62,7 +62,7 @@ def test_round_trip(tmp_path, ensemble):
 
 def test_round_trip_binary(tmp_path):
     result = make_result(Scene(kind="binary", t_end=0.5))
-    back = read_result(write_result(result, tmp_path / "b.h5"))
+    back = read_result(write_result(result, tmp_path / "b.h5md"))
     assert set(back.forces) == set(FORCE_COMPONENTS)
     for name, value in result.forces.items():
         np.testing.assert_array_equal(back.forces[name], value)
@@ -70,7 +70,7 @@ def test_round_trip_binary(tmp_path):
 
 
 def test_layout_is_h5md_1_1(tmp_path, ensemble):
-    path = write_result(ensemble, tmp_path / "run.h5")
+    path = write_result(ensemble, tmp_path / "run.h5md")
     frames, n = ensemble.n_frames, ensemble.n_particles
     with h5py.File(path, "r") as f:
         assert list(f["h5md"].attrs["version"]) == [1, 1]
@@ -105,27 +105,37 @@ def test_layout_is_h5md_1_1(tmp_path, ensemble):
         assert json.loads(params.attrs["derived_json"])["N"] == 40
 
 
-def test_mdanalysis_reads_positions(tmp_path, ensemble):
-    """MDAnalysis's H5MD reader opens the file (dimensionless: convert_units=False)."""
+def test_mdanalysis_opens_the_file_in_one_line(tmp_path, ensemble):
+    """``MDAnalysis.Universe(path)``, nothing else: values unconverted, dt stored."""
     mda = pytest.importorskip("MDAnalysis")
-    path = write_result(ensemble, tmp_path / "run.h5")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        universe = mda.Universe.empty(ensemble.n_particles, trajectory=False)
-        universe.load_new(str(path), format="H5MD", convert_units=False)
+    path = write_result(ensemble, tmp_path / "run.h5md")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        universe = mda.Universe(str(path))
+    # only the topology guesser's notes (no atom names in the file), no unit or dt warning
+    messages = [str(w.message) for w in caught]
+    assert all("guess" in m for m in messages), messages
     traj = universe.trajectory
+    assert universe.atoms.n_atoms == ensemble.n_particles
     assert traj.n_frames == ensemble.n_frames
+    interval = ensemble.scene.steps_per_sample * ensemble.scene.time_step
+    assert traj.dt == pytest.approx(interval, rel=1e-12)
+    assert traj.dt == pytest.approx(ensemble.t[1] - ensemble.t[0], rel=1e-9)
     for ts in traj:
+        # identity units: MDAnalysis shows floclab's dimensionless numbers
         np.testing.assert_allclose(ts.positions[:, :2], ensemble.positions[ts.frame], rtol=1e-6)
         np.testing.assert_allclose(ts.velocities[:, :2], ensemble.velocities[ts.frame], rtol=1e-6)
         assert ts.time == pytest.approx(ensemble.t[ts.frame])
         assert int(ts.data["n_f"]) == ensemble.n_f[ts.frame]
         np.testing.assert_allclose(ts.dimensions, [4.0, 2.0, 1.0, 90, 90, 90])
+    with h5py.File(path, "r") as f:
+        assert f["parameters"].attrs["time_step"] == ensemble.scene.time_step
+        assert "dimensionless" in f["parameters"].attrs["units"]
 
 
 def test_write_is_atomic(tmp_path, ensemble, monkeypatch):
     """A reader never sees a half-written file; a failed write leaves nothing."""
-    target = tmp_path / "run.h5"
+    target = tmp_path / "run.h5md"
     import floclab.engine.h5md as h5md
 
     seen = []
@@ -139,20 +149,20 @@ def test_write_is_atomic(tmp_path, ensemble, monkeypatch):
     monkeypatch.setattr(h5md, "_write", slow_write)
     write_result(ensemble, target)
     assert seen[0] is False
-    assert all(name.startswith(".run.h5.") and name.endswith(".tmp") for name in seen[1])
-    assert [p.name for p in tmp_path.iterdir()] == ["run.h5"]
+    assert all(name.startswith(".run.h5md.") and name.endswith(".tmp") for name in seen[1])
+    assert [p.name for p in tmp_path.iterdir()] == ["run.h5md"]
 
     def broken(f, result):
         raise RuntimeError("disk full")
 
     monkeypatch.setattr(h5md, "_write", broken)
     with pytest.raises(RuntimeError):
-        write_result(ensemble, tmp_path / "other.h5")
-    assert [p.name for p in tmp_path.iterdir()] == ["run.h5"]
+        write_result(ensemble, tmp_path / "other.h5md")
+    assert [p.name for p in tmp_path.iterdir()] == ["run.h5md"]
 
 
 def test_concurrent_reader_sees_whole_files(tmp_path, ensemble):
-    target = tmp_path / "run.h5"
+    target = tmp_path / "run.h5md"
     stop = threading.Event()
     errors = []
 
