@@ -39,7 +39,15 @@ def run_view(job: JobRecord) -> dict[str, Any]:
     lognormal = (summary.get("size_distribution") or {}).get("lognormal") or {}
     fit = summary.get("fit") or {}
     binary = job.inputs.get("kind") == "binary"
-    unsettled = fit.get("unsettled")
+    # engine.analysis decides what "not settled" means (UNSETTLED_THRESHOLD) and words it;
+    # outputs stored before it did carry only the excess, compared here to the same threshold
+    from floclab.engine.analysis import UNSETTLED_THRESHOLD  # lazily: scipy is slow to import
+
+    unsettled = None
+    if summary.get("settled") is False:
+        unsettled = {"message": (summary.get("warnings") or [None])[0]}
+    elif "settled" not in summary and (fit.get("unsettled") or 0.0) > UNSETTLED_THRESHOLD:
+        unsettled = {"message": None}
     return {
         "binary": binary,
         "has_fit": has_fit,

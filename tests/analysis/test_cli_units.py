@@ -147,3 +147,22 @@ def test_a_settled_series_has_no_warning(helpers):
     # excess at t = 50: 41 exp(-6) = 0.1 flocs
     assert s["fit"]["unsettled"] < analysis.UNSETTLED_THRESHOLD
     assert s["settled"] is True and s["warnings"] == []
+
+
+def test_the_report_uses_the_same_verdict(short_run):
+    from types import SimpleNamespace
+
+    from floclab.service.report import data
+
+    s = analysis.summarize(short_run)
+
+    def view(summary):
+        job = SimpleNamespace(outputs={"summary": summary}, inputs={}, status="successful")
+        return data.run_view(job)["unsettled"]
+
+    assert view(s) == {"message": s["warnings"][0]}
+    settled = dict(s, settled=True, warnings=[], fit=dict(s["fit"], unsettled=0.3))
+    assert view(settled) is None  # a small excess below the threshold is no warning
+    old = {k: v for k, v in s.items() if k not in ("settled", "warnings")}  # stored earlier
+    assert view(old) == {"message": None}
+    assert view(dict(old, fit=dict(s["fit"], unsettled=0.3))) is None
