@@ -12,7 +12,8 @@ import anyio
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import FileResponse, StreamingResponse
 
-from .. import problems
+from .. import html, problems
+from ..processes import PROCESSES
 from ..queue import JobRecord
 from ..settings import Settings
 from ..storage import existing_trajectory_path, plots_dir
@@ -20,6 +21,7 @@ from . import plots
 from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep
 from .links import TRAJECTORY_PROCESSES, job_links
 from .models import JSON, JobList, JobStatus, Link, StatusInfo
+from .outputs import results_document
 
 router = APIRouter(tags=["jobs"])
 
@@ -88,10 +90,22 @@ def list_jobs(
 
 
 @router.get(
-    "/jobs/{job_id}", response_model=StatusInfo, summary="Status of a job", responses=NOT_FOUND
+    "/jobs/{job_id}",
+    response_model=StatusInfo,
+    summary="Status of a job (HTML for a browser: the report's page of the job)",
+    responses={**NOT_FOUND, 200: {"content": html.HTML_RESPONSE}},
 )
-def get_status(job: JobDep) -> StatusInfo:
+def get_status(request: Request, job: JobDep, store: StoreDep, settings: SettingsDep):
+    if html.wants_html(request):
+        return job_page(request, job, store, settings)
     return status_info(job)
+
+
+def job_page(request: Request, job: JobRecord, store, settings: Settings):
+    """The report's page of the job: its status, and its results once it has them."""
+    from ..report.pages import job_page as report_job_page
+
+    return report_job_page(request, job, store, settings)
 
 
 @router.delete(
@@ -132,16 +146,20 @@ def require_successful(job: JobRecord) -> None:
 
 @router.get(
     "/jobs/{job_id}/results",
-    summary="Results of a successful job",
+    summary="Results of a successful job, keyed by the process's output ids",
     responses={
         **NOT_FOUND,
+        200: {"content": {"application/json": {}, **html.HTML_RESPONSE}},
         409: {"model": problems.ProblemDocument, "description": "the job failed"},
         410: {"model": problems.ProblemDocument, "description": "the job was dismissed"},
     },
 )
-def results(job: JobDep) -> dict[str, Any]:
+def results(request: Request, job: JobDep, store: StoreDep, settings: SettingsDep) -> Any:
+    """The results document: one member per declared output id; files are links."""
     require_successful(job)
-    return job.outputs or {}
+    if html.wants_html(request):
+        return job_page(request, job, store, settings)
+    return results_document(job, PROCESSES.get(job.process), str(request.base_url))
 
 
 def _trajectory(job: JobRecord, settings: Settings) -> Path:

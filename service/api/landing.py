@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 from sqlalchemy import text
 
-from .. import __version__
+from .. import __version__, html
 from .deps import ExecutorDep, SettingsDep, StoreDep
 from .models import (
     CONFORMANCE,
@@ -25,8 +25,18 @@ from .models import (
 router = APIRouter(tags=["service"])
 
 
-@router.get("/", response_model=LandingPage, summary="Landing page")
-def landing() -> LandingPage:
+@router.get(
+    "/",
+    response_model=LandingPage,
+    summary="Landing page (HTML for a browser, ?f=html)",
+    responses={200: {"content": html.HTML_RESPONSE}},
+)
+def landing(request: Request):
+    page = landing_document()
+    return html.landing_page(request, page) if html.wants_html(request) else page
+
+
+def landing_document() -> LandingPage:
     return LandingPage(
         title="floclab",
         description=(
@@ -35,6 +45,7 @@ def landing() -> LandingPage:
         ),
         links=[
             Link(href="/", rel="self", type=JSON, title="this document"),
+            Link(href="/?f=html", rel="alternate", type="text/html", title="this page as HTML"),
             Link(
                 href="/openapi.json",
                 rel="service-desc",

@@ -51,8 +51,11 @@ def free_port() -> int:
 class Server:
     """A ``floclab serve`` subprocess on 127.0.0.1 (the test started it; it stops it by pid)."""
 
-    def __init__(self, data_dir: Path, log: Path, workers: int = 2):
+    def __init__(
+        self, data_dir: Path, log: Path, workers: int = 2, env: dict[str, str] | None = None
+    ):
         self.data_dir, self.log, self.workers = data_dir, log, workers
+        self.extra_env = dict(env or {})
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen | None = None
@@ -65,6 +68,7 @@ class Server:
             "FLOCLAB_SUPERVISOR_SECONDS": "0.25",
             "FLOCLAB_DISMISS_GRACE_SECONDS": "5",
             "FLOCLAB_MAX_STEPS": "20000000",
+            **self.extra_env,
         }
         env.pop("FLOCLAB_API_TOKEN", None)
         cmd = [
