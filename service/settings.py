@@ -62,6 +62,14 @@ class Settings(BaseSettings):
         ge=1,
         description="output frames a run may hold in memory: (n_samples + 1) * N * 48 bytes",
     )
+    # Prefer: respond-sync runs a simulate job while the client waits when its cost
+    # (N x time steps) is at most this: about a second of one core (docs/api.md)
+    max_sync_particle_steps: float = Field(
+        2e7, ge=0, description="particle-steps under which simulate may run synchronously"
+    )
+    sync_timeout_seconds: float = Field(
+        60.0, gt=0, le=3600, description="longest wait for a synchronous run before a 201"
+    )
 
     plugins: list[str] = Field(
         default_factory=list,

@@ -100,9 +100,13 @@ class ExecuteRequest(BaseModel):
 
     inputs: dict[str, Any] = Field(description="the process inputs; see GET /processes/{id}")
     outputs: dict[str, Any] | None = Field(
-        None, description="accepted and ignored: all outputs are returned"
+        None,
+        description="output ids to return (keys; values are ignored): a synchronous answer "
+        "holds only these; an id the process does not declare is a 422. Without it, all",
     )
-    response: Literal["raw", "document"] | None = Field(None, description="accepted and ignored")
+    response: Literal["raw", "document"] | None = Field(
+        None, description="accepted; the answer is always a results document"
+    )
     subscriber: dict[str, Any] | None = Field(
         None, description="accepted and ignored (no callbacks)"
     )

@@ -46,14 +46,25 @@ def results_document(
     stored = job.outputs or {}
     if process is None:
         return dict(stored)
+    return document(process, stored, job.id, base_url, selected)
+
+
+def document(
+    process: Process,
+    stored: dict[str, Any],
+    job_id: str | None,
+    base_url: str,
+    selected: list[str] | None = None,
+) -> dict[str, Any]:
+    """Results document of outputs ``stored`` (what ``execute`` returned) of job ``job_id``."""
     base = base_url.rstrip("/")
     doc: dict[str, Any] = {}
     for name, out in process.outputs.items():
         if name not in stored or (selected is not None and name not in selected):
             continue
-        if out.media_type is not None and out.route is not None:
+        if out.media_type is not None and out.route is not None and job_id is not None:
             doc[name] = {
-                "href": base + out.route.format(job_id=job.id),
+                "href": base + out.route.format(job_id=job_id),
                 "type": out.media_type,
                 "rel": "enclosure",
                 "title": out.title,

@@ -2,25 +2,47 @@
 
 ``POST /processes/{id}/execution`` with ``Prefer: respond-async`` queues a
 job and answers 201 with ``Location: /jobs/{jobID}`` and its statusInfo.
-Without the header a synchronous process (``predict``) runs inline and its
-results come back with 200; a process that only runs asynchronously is
-queued anyway and answers 201 (the standard lets the server choose).
+
+Synchronous execution (200 with the results document, ``Preference-Applied:
+respond-sync``):
+
+* ``predict`` runs inline in the request, with or without ``Prefer:
+  respond-sync`` (unless ``respond-async`` is asked for);
+* ``simulate`` with ``Prefer: respond-sync`` runs synchronously when its cost,
+  N x time steps, is at most ``Settings.max_sync_particle_steps``
+  (``FLOCLAB_MAX_SYNC_PARTICLE_STEPS``, default 2e7, about a second of one
+  core). It is queued as a job like any other and the request waits for a
+  worker to finish it (at most ``sync_timeout_seconds``): the numba engine
+  never runs in the API process, whose event loop it would block (the
+  kernels hold the GIL), and the job, its trajectory and its links exist
+  as for an asynchronous run (``Content-Location`` names its results).
+
+Otherwise (over the limit, no worker, a process that only runs
+asynchronously, or a wait that timed out) the job is queued and the answer
+is 201 with ``Location`` and a statusInfo whose ``message`` says why it did
+not run synchronously; no ``Preference-Applied`` header is sent.
+
+Results documents are keyed by the output ids each process declares
+(:mod:`.outputs`); an execute request's ``outputs`` member may name some of
+them (others are a 422) and a synchronous answer then holds only those.
 An ``Idempotency-Key`` header makes a retry of the same request return the
 same job instead of a second one.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Header, Response
+from fastapi import APIRouter, Depends, Header, Request, Response
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 
-from .. import problems
+from .. import html, problems
 from ..processes import PROCESSES, LimitError, Process, execute_inline
 from .deps import ExecutorDep, ProcessDep, SettingsDep, StoreDep
-from .jobs import status_info
+from .jobs import require_successful, status_info
 from .links import job_href, process_links
 from .models import (
     ExecuteRequest,
@@ -31,6 +53,7 @@ from .models import (
     ProcessSummary,
     StatusInfo,
 )
+from .outputs import document, output_schema, results_document, unknown_outputs
 
 router = APIRouter(tags=["processes"])
 
@@ -50,7 +73,14 @@ def _summary(process: Process) -> ProcessSummary:
         title=process.title,
         description=process.description,
         version=process.version,
-        jobControlOptions=(["sync-execute"] if process.sync else []) + ["async-execute", "dismiss"],
+        jobControlOptions=(
+            ["sync-execute", "async-execute"]
+            if process.sync
+            else ["async-execute", "sync-execute"]
+            if process.cost is not None
+            else ["async-execute"]
+        )
+        + ["dismiss"],
         links=process_links(process.id),
     )
 
@@ -81,40 +111,73 @@ def _describe(process: Process) -> ProcessDescription:
         )
         for name, prop in schema.get("properties", {}).items()
     }
-    outputs = {"result": InputDescription(title="results", schema_={"type": "object"})}
+    outputs = {
+        name: InputDescription(
+            title=spec["title"], description=spec["description"] or None, schema_=spec["schema"]
+        )
+        for name, spec in output_schema(process).items()
+    }
     return ProcessDescription(
         **_summary(process).model_dump(), inputs=inputs, outputs=outputs, inputSchema=schema
     )
 
 
-@router.get("/processes", response_model=ProcessList, summary="List the processes")
-def list_processes() -> ProcessList:
-    return ProcessList(
+@router.get(
+    "/processes",
+    response_model=ProcessList,
+    summary="List the processes (HTML for a browser, ?f=html)",
+    responses={200: {"content": html.HTML_RESPONSE}},
+)
+def list_processes(request: Request):
+    listing = ProcessList(
         processes=[_summary(p) for p in PROCESSES.values() if p.available],
-        links=[Link(href="/processes", rel="self", type="application/json")],
+        links=[
+            Link(href="/processes", rel="self", type="application/json"),
+            Link(href="/processes?f=html", rel="alternate", type="text/html", title="as HTML"),
+        ],
     )
+    return html.processes_page(request, listing.processes) if html.wants_html(request) else listing
 
 
 @router.get(
     "/processes/{process_id}",
     response_model=ProcessDescription,
     response_model_by_alias=True,
-    summary="Describe a process and its input schema",
-    responses={404: PROBLEMS[404]},
+    summary="Describe a process: its inputs and the outputs it returns",
+    responses={404: PROBLEMS[404], 200: {"content": html.HTML_RESPONSE}},
 )
-def describe_process(process: ProcessDep) -> ProcessDescription:
-    return _describe(process)
+def describe_process(request: Request, process: ProcessDep):
+    description = _describe(process)
+    if html.wants_html(request):
+        return html.process_page(request, description)
+    return description
+
+
+@dataclasses.dataclass
+class Execution:
+    """A validated execute request: the inputs to store and the outputs asked for."""
+
+    inputs: dict[str, Any]
+    model: Any  # the inputs as the process's pydantic model
+    outputs: list[str] | None
 
 
 def validated_inputs(
     process: ProcessDep, request: ExecuteRequest, settings: SettingsDep
-) -> dict[str, Any]:
+) -> Execution:
     """The request's inputs parsed by the process's model and checked against the limits.
 
-    422 names each bad field (``inputs.D: Input should be greater than 0``); a
-    job over a configured limit is refused (LimitError) before anything is stored.
-    Returns the inputs as given (JSON), which is what the job stores.
+    422 names each bad field (``inputs.D: Input should be greater than 0``)
+    and each output id the process does not declare; a job over a configured
+    limit is refused (LimitError) before anything is stored. The inputs are
+    kept as given (JSON), which is what the job stores.
     """
+    unknown = unknown_outputs(process, request.outputs)
+    if unknown:
+        raise problems.bad_inputs(
+            f"outputs: {', '.join(unknown)} not among the outputs of {process.id} "
+            f"({', '.join(process.outputs)})"
+        )
     try:
         inputs = process.validate(request.inputs)
     except ValidationError as exc:
@@ -127,17 +190,45 @@ def validated_inputs(
         raise  # a 413 (problems.MAPPING)
     except (ValueError, ArithmeticError) as exc:  # e.g. a sweep point whose scene is impossible
         raise problems.bad_inputs(str(exc)) from None
-    return inputs.model_dump(mode="json", exclude_unset=True)
+    return Execution(
+        inputs=inputs.model_dump(mode="json", exclude_unset=True),
+        model=inputs,
+        outputs=list(request.outputs) if request.outputs else None,
+    )
+
+
+def _preferences(prefer: str | None) -> set[str]:
+    return {t.strip().lower() for t in (prefer or "").split(",") if t.strip()}
 
 
 def wants_async(prefer: str | None) -> bool:
-    tokens = [t.strip().lower() for t in (prefer or "").split(",")]
-    return "respond-async" in tokens
+    return "respond-async" in _preferences(prefer)
+
+
+def wants_sync(prefer: str | None) -> bool:
+    return "respond-sync" in _preferences(prefer)
+
+
+def sync_refusal(process: Process, execution: Execution, settings: Any) -> str | None:
+    """Why this request cannot run synchronously, or None when it can."""
+    if process.cost is None:
+        return f"queued: {process.id} runs asynchronously only"
+    cost = process.cost(execution.model)
+    limit = settings.max_sync_particle_steps
+    if cost > limit:
+        return (
+            f"queued: the run costs {cost:.0f} particle-steps (N x steps), over the "
+            f"synchronous limit of {limit:.0f} (FLOCLAB_MAX_SYNC_PARTICLE_STEPS); "
+            "follow Location"
+        )
+    if settings.workers == 0 and settings.executor != "dask":
+        return "queued: this server has no worker process to run it synchronously"
+    return None
 
 
 @router.post(
     "/processes/{process_id}/execution",
-    summary="Execute a process (queue a job, or run predict inline)",
+    summary="Execute a process (queue a job; predict inline; a small simulate synchronously)",
     status_code=201,
     response_model=StatusInfo,
     responses={
@@ -154,24 +245,73 @@ def wants_async(prefer: str | None) -> bool:
     },
 )
 def execute(
+    request: Request,
     process: ProcessDep,
-    inputs: Annotated[dict[str, Any], Depends(validated_inputs)],
+    execution: Annotated[Execution, Depends(validated_inputs)],
     executor: ExecutorDep,
     store: StoreDep,
     settings: SettingsDep,
     response: Response,
-    prefer: Annotated[str | None, Header(description="'respond-async' to queue a job")] = None,
+    prefer: Annotated[
+        str | None,
+        Header(description="'respond-async' to queue a job, 'respond-sync' to wait for it"),
+    ] = None,
     idempotency_key: Annotated[str | None, Header(max_length=255)] = None,
 ):
+    base_url = str(request.base_url)
     if process.sync and not wants_async(prefer):
-        return JSONResponse(run_inline(process, inputs, settings, store))
-    record, created = executor.submit(process.id, inputs, idempotency_key=idempotency_key)
+        outputs = run_inline(process, execution.inputs, settings, store)
+        headers = {"Preference-Applied": "respond-sync"} if wants_sync(prefer) else {}
+        return JSONResponse(
+            document(process, outputs, None, base_url, execution.outputs), headers=headers
+        )
+    refusal = sync_refusal(process, execution, settings) if wants_sync(prefer) else None
+    record, created = executor.submit(process.id, execution.inputs, idempotency_key=idempotency_key)
+    if not created:
+        response.headers["Idempotent-Replayed"] = "true"
+    if wants_sync(prefer) and refusal is None:
+        done = wait_for(store, record.id, settings.sync_timeout_seconds)
+        if done is not None and done.terminal:
+            require_successful(done)  # a failed or dismissed run: its problem (409, 410)
+            headers = {
+                "Preference-Applied": "respond-sync",
+                "Content-Location": f"{job_href(record.id)}/results",
+            }
+            if not created:
+                headers["Idempotent-Replayed"] = "true"
+            return JSONResponse(
+                results_document(done, process, base_url, execution.outputs), headers=headers
+            )
+        record = done or record
+        refusal = (
+            f"still {record.status} after {settings.sync_timeout_seconds:g} s "
+            "(the synchronous wait): follow Location"
+        )
     response.headers["Location"] = job_href(record.id)
     if wants_async(prefer):
         response.headers["Preference-Applied"] = "respond-async"
-    if not created:
-        response.headers["Idempotent-Replayed"] = "true"
-    return status_info(record)
+    info = status_info(record)
+    if refusal is not None:
+        info.message = refusal
+    return info
+
+
+#: how often a synchronous request looks at its job [s]
+SYNC_POLL_SECONDS = 0.05
+
+
+def wait_for(store: Any, job_id: str, timeout: float):
+    """The job once it is final, or its latest record after ``timeout`` seconds.
+
+    Runs in the request's worker thread (the route is a plain ``def``), so the
+    event loop keeps serving other requests meanwhile.
+    """
+    deadline = time.monotonic() + timeout
+    while True:
+        record = store.get(job_id)
+        if record is None or record.terminal or time.monotonic() >= deadline:
+            return record
+        time.sleep(SYNC_POLL_SECONDS)
 
 
 def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any:

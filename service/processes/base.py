@@ -2,9 +2,11 @@
 
 A process is what OGC API - Processes calls a process: an id, a title and
 description, a version, an input schema (a pydantic model), an
-``execute(inputs, ctx) -> outputs`` function and, optionally, a ``limits``
-hook that refuses requests over the configured sizes before they are
-queued. Workers look processes up in :data:`PROCESSES` by the job's
+``execute(inputs, ctx) -> outputs`` function returning the outputs it
+declares (``outputs``: id -> :class:`Output`), optionally a ``limits`` hook that
+refuses requests over the configured sizes before they are queued, and
+optionally a ``cost`` hook (particle-steps) under which a request may run
+synchronously. Workers look processes up in :data:`PROCESSES` by the job's
 ``process`` column, so everything a worker can run is in this registry
 (plugins add to it: :func:`load_plugins`).
 
@@ -109,6 +111,40 @@ class JobContext:
         return records
 
 
+@dataclasses.dataclass(frozen=True)
+class Output:
+    """One output a process declares: its results document has a member of this id.
+
+    A value output is returned as it is (``schema`` describes it). A file
+    output has a ``media_type`` and the ``route`` that serves it
+    (``"/jobs/{job_id}/trajectory"``); the job stores the file's path and the
+    results document gives a link (href, type) to the route instead.
+    ``optional``: present only for some inputs (e.g. the physical members of
+    a prediction).
+    """
+
+    title: str
+    description: str = ""
+    schema: dict[str, Any] = dataclasses.field(default_factory=lambda: {"type": "object"})
+    media_type: str | None = None
+    route: str | None = None
+    optional: bool = False
+
+
+def outputs(*specs: tuple[str, str, str, str] | tuple[str, str, str, str, bool]) -> dict:
+    """Output declarations from ``(id, JSON type, title, description[, optional])`` rows."""
+    declared = {}
+    for spec in specs:
+        name, kind, title, description, *rest = spec
+        declared[name] = Output(
+            title=title,
+            description=description,
+            schema={"type": kind.split("|") if "|" in kind else kind} if kind else {},
+            optional=bool(rest and rest[0]),
+        )
+    return declared
+
+
 #: ``limits(inputs, settings)``: raise LimitError (or ValueError) for a request
 #: too large for the settings' limits; ``inputs`` is the validated model
 LimitsHook = Callable[[Any, Any], None]
@@ -126,6 +162,11 @@ class Process:
     execute: Callable[[dict, JobContext], dict]
     sync: bool = False
     limits: LimitsHook | None = None
+    #: the outputs ``execute`` returns, by id (the results document's members)
+    outputs: dict[str, Output] = dataclasses.field(default_factory=dict)
+    #: ``cost(inputs)``: the work of a request in particle-steps, for a process that
+    #: runs synchronously when that is under ``Settings.max_sync_particle_steps``
+    cost: Callable[[Any], float] | None = None
     _model: type[BaseModel] | None = dataclasses.field(default=None, repr=False)
 
     @property

@@ -7,7 +7,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from .base import JobContext, JobStopped, LimitError, Process, to_json
+from .base import JobContext, JobStopped, LimitError, Process, outputs, to_json
 
 #: fit-law law ids are uuid5(LAW_NAMESPACE, job id): a re-run stores the same law
 LAW_NAMESPACE = uuid.uuid5(uuid.NAMESPACE_URL, "https://floclab/laws")
@@ -124,4 +124,11 @@ PROCESS = Process(
     inputs_ref="floclab.service.processes.fit_law:FitLawRequest",
     execute=execute,
     limits=check_limits,
+    outputs=outputs(
+        ("law_id", "string", "law id", "id of the stored law (GET /laws/{id})"),
+        ("name", "string", "law name", "the name given, or 'refit of N runs'"),
+        ("n_runs", "integer", "runs fitted", "runs with a fitted N_f(t) record"),
+        ("skipped_runs", "array", "runs skipped", "job ids without a fitted record"),
+        ("law", "object", "the law", "the refitted law (engine.laws.refit_law)"),
+    ),
 )

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .base import JobContext, Process, to_json
+from .base import JobContext, Process, outputs, to_json
 
 
 def execute(inputs: dict, ctx: JobContext) -> dict:
@@ -28,4 +28,26 @@ PROCESS = Process(
     inputs_ref="floclab.engine.laws:PredictRequest",
     execute=execute,
     sync=True,
+    outputs=outputs(
+        ("law", "string", "law id", ""),
+        ("dimensionless", "object", "dimensionless inputs", "St, Co, D, phi, rho_s, W used"),
+        ("n_f", "number", "fractal dimension", ""),
+        ("a1", "number", "a1", "calibration factor of N_max"),
+        ("a2", "number", "a2", "calibration factor of b"),
+        ("N_max", "number", "N_max", "equilibrium particles per floc"),
+        ("N_int", "number", "N_int", "particles per floc at t = 0"),
+        ("b", "number", "b", "decay exponent, model units"),
+        ("Nbar", "array", "mean particles per floc", "at each output time"),
+        ("t", "array", "times [L/U0]", "output times, model units"),
+        ("warnings", "array", "warnings", "inputs outside the paper's ranges"),
+        ("scales", "object", "flow scales", "L, U0, T (physical inputs)", True),
+        ("c_to_phi", "string", "concentration mapping", "physical inputs", True),
+        ("t_s", "array", "times [s]", "physical inputs", True),
+        ("D_f_um", "array", "floc size [um]", "at each time (physical inputs)", True),
+        ("D_f_eq_um", "number", "equilibrium floc size [um]", "physical inputs", True),
+        ("b_per_s", "number", "b [1/s]", "physical inputs", True),
+        ("D_f", "array", "floc size [L]", "at each time (dimensionless inputs)", True),
+        ("D_f_eq", "number", "equilibrium floc size [L]", "dimensionless inputs", True),
+        ("N_cap", "number", "N cap", "the box's N when given (dimensionless)", True),
+    ),
 )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .base import JobContext, JobStopped, LimitError, Process, to_json
+from .base import JobContext, JobStopped, LimitError, Output, Process, outputs, to_json
 
 #: Bytes one particle takes in one output frame of engine.runner's arrays:
 #: position and velocity (2 float64 each), omega (float64) and the int32 floc
@@ -94,6 +94,36 @@ def _summary(result: Any) -> dict:
         }
 
 
+def cost(scene: Any) -> float:
+    """The work of a run in particle-steps (N x time steps): its synchronous-execution cost."""
+    return float(scene.n_particles) * float(scene.n_steps)
+
+
+OUTPUTS = {
+    **outputs(
+        (
+            "summary",
+            "object",
+            "N_f(t) and its fits",
+            "analysis.summarize of the run: t, n_f, n_f_int, n_f_min, b, t_char, fit, "
+            "size_distribution, record, settled and warnings (docs/analysis.md)",
+        ),
+    ),
+    "trajectory": Output(
+        title="H5MD trajectory",
+        description="the run's H5MD 1.1 file (opens with MDAnalysis.Universe(path) once saved "
+        "as .h5md)",
+        media_type="application/x-hdf5",
+        route="/jobs/{job_id}/trajectory",
+    ),
+    **outputs(
+        ("n_frames", "integer", "output frames", "frames in the trajectory"),
+        ("n_particles", "integer", "particles", "N"),
+        ("stats", "object", "engine counters", "steps, wall time, particle-steps/s, ..."),
+    ),
+}
+
+
 PROCESS = Process(
     id="simulate",
     title="Simulate one scene",
@@ -103,4 +133,6 @@ PROCESS = Process(
     inputs_ref="floclab.engine.scene:Scene",
     execute=execute,
     limits=check_scene,
+    outputs=OUTPUTS,
+    cost=cost,
 )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from .base import JobContext, LimitError, Process
+from .base import JobContext, LimitError, Process, outputs
 from .simulate import check_scene
 
 
@@ -51,4 +51,9 @@ PROCESS = Process(
     inputs_ref="floclab.engine.sweep:SweepRequest",
     execute=execute,
     limits=check_limits,
+    outputs=outputs(
+        ("n_runs", "integer", "runs", "simulate jobs the sweep queued"),
+        ("runs", "array", "the runs", "job_id, status and message of each child run"),
+        ("counts", "object", "runs by status", "how many children are in each state"),
+    ),
 )

@@ -151,8 +151,11 @@ def test_processes_list_and_descriptions(client):
     simulate = client.get("/processes/simulate").json()
     assert simulate["inputs"]["D"]["schema"]["exclusiveMinimum"] == 0
     assert simulate["inputs"]["D"]["minOccurs"] == 0
-    assert "sync-execute" not in simulate["jobControlOptions"]
-    assert "sync-execute" in client.get("/processes/predict").json()["jobControlOptions"]
+    # simulate runs synchronously under a cost limit, asynchronously by default
+    assert simulate["jobControlOptions"] == ["async-execute", "sync-execute", "dismiss"]
+    predict = client.get("/processes/predict").json()["jobControlOptions"]
+    assert predict == ["sync-execute", "async-execute", "dismiss"]
+    assert "sync-execute" not in client.get("/processes/sweep").json()["jobControlOptions"]
 
 
 def test_unknown_process_is_404(client, unchanged):
