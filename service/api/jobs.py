@@ -156,9 +156,9 @@ def require_successful(job: JobRecord) -> None:
 )
 def results(request: Request, job: JobDep, store: StoreDep, settings: SettingsDep) -> Any:
     """The results document: one member per declared output id; files are links."""
-    require_successful(job)
-    if html.wants_html(request):
+    if html.wants_html(request):  # the job's page says what there is, finished or not
         return job_page(request, job, store, settings)
+    require_successful(job)
     return results_document(job, PROCESSES.get(job.process), str(request.base_url))
 
 

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Header, Request, Response
 from fastapi.responses import JSONResponse
@@ -67,20 +67,28 @@ PROBLEMS: dict[int | str, dict[str, Any]] = {
 }
 
 
+JobControl = Literal["sync-execute", "async-execute", "dismiss"]
+
+
+def job_control(process: Process) -> list[JobControl]:
+    """How the process runs: the first mode is the one used without a Prefer header."""
+    modes: list[JobControl]
+    if process.sync:
+        modes = ["sync-execute", "async-execute"]
+    elif process.cost is not None:
+        modes = ["async-execute", "sync-execute"]
+    else:
+        modes = ["async-execute"]
+    return [*modes, "dismiss"]
+
+
 def _summary(process: Process) -> ProcessSummary:
     return ProcessSummary(
         id=process.id,
         title=process.title,
         description=process.description,
         version=process.version,
-        jobControlOptions=(
-            ["sync-execute", "async-execute"]
-            if process.sync
-            else ["async-execute", "sync-execute"]
-            if process.cost is not None
-            else ["async-execute"]
-        )
-        + ["dismiss"],
+        jobControlOptions=job_control(process),
         links=process_links(process.id),
     )
 
@@ -265,11 +273,12 @@ def execute(
         return JSONResponse(
             document(process, outputs, None, base_url, execution.outputs), headers=headers
         )
-    refusal = sync_refusal(process, execution, settings) if wants_sync(prefer) else None
+    sync = wants_sync(prefer) and not wants_async(prefer)  # both asked: async wins
+    refusal = sync_refusal(process, execution, settings) if sync else None
     record, created = executor.submit(process.id, execution.inputs, idempotency_key=idempotency_key)
     if not created:
         response.headers["Idempotent-Replayed"] = "true"
-    if wants_sync(prefer) and refusal is None:
+    if sync and refusal is None:
         done = wait_for(store, record.id, settings.sync_timeout_seconds)
         if done is not None and done.terminal:
             require_successful(done)  # a failed or dismissed run: its problem (409, 410)
