@@ -3,7 +3,7 @@
     client = Client("http://127.0.0.1:8000", token=None)
     job = client.submit("simulate", {"scene": {...}})
     job = client.wait(job["jobID"], timeout=120)
-    client.download_trajectory(job["jobID"], "run.h5")
+    client.download_trajectory(job["jobID"], "run.h5md")
 
 Every error answer of the service is a problem document; it is raised as
 :class:`ApiError` with the status, the title and the detail (and the bad

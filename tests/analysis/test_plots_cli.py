@@ -183,7 +183,7 @@ def test_analyze_results_table_and_plots(summary, tmp_path):
 def test_analyze_command_on_an_h5md_file(summary, tmp_path):
     h5md = pytest.importorskip("floclab.engine.h5md")
     res, s = summary
-    path = tmp_path / "run.h5"
+    path = tmp_path / "run.h5md"
     h5md.write_result(res, path)
     code, out, err = run(["analyze", str(path), "--json"])
     assert code == 0, err
