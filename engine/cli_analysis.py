@@ -272,8 +272,8 @@ def cmd_analyze(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) ->
 def predict_body(args) -> dict:
     """The PredictRequest (as a dict) described by the predict flags."""
     if args.json_file is not None:
-        body = json.loads(Path(args.json_file).read_text())
-        return body.get("inputs", body) if isinstance(body, dict) else body
+        doc = json.loads(Path(args.json_file).read_text())
+        return doc.get("inputs", doc) if isinstance(doc, dict) else doc
     dim_flags = {
         "St": args.St,
         "Co": args.Co,
@@ -328,6 +328,7 @@ def _predict_remote(url: str, body: dict) -> dict:
         except ValueError:
             raise ValueError(f"server answered {resp.status_code}: {resp.text[:500]}") from None
         errors = problem.get("errors") if isinstance(problem, dict) else None
+        detail: object
         if errors:
             detail = "; ".join(f"{e.get('field')}: {e.get('message')}" for e in errors)
         elif isinstance(problem, dict):
