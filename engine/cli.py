@@ -153,6 +153,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.summary:
         summary = run_summary(result)
         Path(args.summary).write_text(json.dumps(summary, indent=1))
+        for warning in summary.get("warnings", []):
+            print(f"floclab run: warning: {warning}", file=sys.stderr)
     st = result.stats
     print(
         f"{'stopped' if not result.completed else 'done'}: N={scene.n_particles} "
@@ -166,8 +168,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 def run_summary(result) -> dict:
     """The --summary content: analysis.summarize plus the engine's counters.
 
-    Keys include n_f, t, n_f_min, b, t_char (null when undefined) and, for a
-    two-particle scene, gap.
+    Keys include n_f, t, n_f_min, b, t_char (null when undefined), settled and
+    warnings (also printed on stderr) and, for a two-particle scene, gap.
     """
     from .analysis import summarize
 
