@@ -4,7 +4,7 @@ Only OWSLib's public API (``owslib.ogcapi.processes.Processes``) talks to
 the service; the one other request follows the trajectory link of the
 results, as any client does with a link. A ``floclab serve`` subprocess on
 a free loopback port with one worker and a synchronous-execution limit of
-1e5 particle-steps.
+one particle-step less than the LARGE scene costs.
 """
 
 from __future__ import annotations
@@ -18,11 +18,22 @@ from test_e2e import FIRST_JOB_TIMEOUT, Server
 
 pytestmark = pytest.mark.slow
 
-SYNC_LIMIT = 100_000
-#: 10 particles x 5000 steps = 5e4 particle-steps: under the limit
+#: under the limit: a few seconds of one core at most
 SMALL = {"N": 10, "t_end": 2.0, "seed": 4}
-#: 20 particles x 50000 steps = 1e6 particle-steps: over it
+#: over it
 LARGE = {"N": 20, "t_end": 20.0, "seed": 4}
+
+
+def cost(inputs: dict) -> int:
+    """N x time steps of a scene (the synchronous-execution cost)."""
+    from floclab.engine.scene import Scene
+
+    scene = Scene(**inputs)
+    return scene.n_particles * scene.n_steps
+
+
+SYNC_LIMIT = cost(LARGE) - 1
+assert cost(SMALL) <= SYNC_LIMIT
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +94,8 @@ def test_owslib_sync_over_the_limit_gets_a_job_and_the_reason(owslib, server):
     assert "Preference-Applied" not in owslib.response_headers
     assert owslib.response_headers["Location"] == f"/jobs/{info['jobID']}"
     assert info["status"] in ("accepted", "running")
-    assert "1000000 particle-steps" in info["message"] and str(SYNC_LIMIT) in info["message"]
+    assert f"costs {cost(LARGE)} particle-steps" in info["message"]
+    assert f"limit of {SYNC_LIMIT}" in info["message"]
     httpx.delete(f"{server.url}/jobs/{info['jobID']}", timeout=30)  # free the worker
 
 

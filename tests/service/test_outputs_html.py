@@ -114,17 +114,20 @@ def test_unknown_output_ids_are_refused(client):
 
 def test_respond_sync_over_the_cost_limit_is_queued_and_says_why(tmp_path):
     from fastapi.testclient import TestClient
+    from floclab.engine.scene import Scene
     from floclab.service.app import create_app
 
-    # 10 particles x 5000 steps = 5e4 particle-steps, over a limit of 1e4
-    settings = make_settings(tmp_path, max_sync_particle_steps=1e4, workers=0)
+    scene = Scene(**SMALL_SCENE)
+    cost = scene.n_particles * scene.n_steps  # N x time steps
+    settings = make_settings(tmp_path, max_sync_particle_steps=cost - 1, workers=0)
     with TestClient(create_app(settings)) as c:
         r = c.post("/processes/simulate/execution", json={"inputs": SMALL_SCENE}, headers=SYNC)
         assert r.status_code == 201 and "preference-applied" not in r.headers
         info = r.json()
         assert r.headers["location"] == f"/jobs/{info['jobID']}"
         assert info["status"] == "accepted"
-        assert "50000 particle-steps" in info["message"] and "10000" in info["message"]
+        assert f"costs {cost} particle-steps" in info["message"]
+        assert f"limit of {cost - 1}" in info["message"]
         assert "FLOCLAB_MAX_SYNC_PARTICLE_STEPS" in info["message"]
         # under the limit, but no worker to run it: queued, and said so
         small = {"N": 2, "D": 0.1, "t_end": 0.5}
