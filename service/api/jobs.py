@@ -10,17 +10,19 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import FileResponse, JSONResponse, Response, StreamingResponse
+from fastapi.responses import FileResponse, Response, StreamingResponse
 from pydantic import BaseModel
 
-from .. import problems
+from .. import html, problems
+from ..processes import PROCESSES
 from ..queue import Cursor, JobRecord
 from ..settings import Settings
-from ..storage import plots_dir, trajectory_path
+from ..storage import existing_trajectory_path, plots_dir
 from . import plots
 from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep, WatcherDep
 from .links import TRAJECTORY_PROCESSES, job_links
 from .models import JSON, JobList, JobStatus, Link, StatusInfo
+from .outputs import results_document
 
 router = APIRouter(tags=["jobs"])
 
@@ -136,10 +138,23 @@ async def list_jobs(
 
 
 @router.get(
-    "/jobs/{job_id}", response_model=StatusInfo, summary="Status of a job", responses=NOT_FOUND
+    "/jobs/{job_id}",
+    response_model=StatusInfo,
+    summary="Status of a job (HTML for a browser: the report's page of the job)",
+    responses={**NOT_FOUND, 200: {"content": html.HTML_RESPONSE}},
 )
-async def get_status(job: JobDep):
+async def get_status(request: Request, job: JobDep):
+    if html.wants_html(request):  # a page of the report: it reads more, in the thread pool
+        state = request.app.state
+        return await run_in_threadpool(job_page, request, job, state.store, state.settings)
     return json_response(status_info(job))
+
+
+def job_page(request: Request, job: JobRecord, store, settings: Settings):
+    """The report's page of the job: its status, and its results once it has them."""
+    from ..report.pages import job_page as report_job_page
+
+    return report_job_page(request, job, store, settings)
 
 
 @router.delete(
@@ -180,16 +195,20 @@ def require_successful(job: JobRecord) -> None:
 
 @router.get(
     "/jobs/{job_id}/results",
-    summary="Results of a successful job",
+    summary="Results of a successful job, keyed by the process's output ids",
     responses={
         **NOT_FOUND,
+        200: {"content": {"application/json": {}, **html.HTML_RESPONSE}},
         409: {"model": problems.ProblemDocument, "description": "the job failed"},
         410: {"model": problems.ProblemDocument, "description": "the job was dismissed"},
     },
 )
-async def results(job: JobDep) -> JSONResponse:
+def results(request: Request, job: JobDep, store: StoreDep, settings: SettingsDep) -> Any:
+    """The results document: one member per declared output id; files are links."""
+    if html.wants_html(request):  # the job's page says what there is, finished or not
+        return job_page(request, job, store, settings)
     require_successful(job)
-    return JSONResponse(job.outputs or {})
+    return results_document(job, PROCESSES.get(job.process), str(request.base_url))
 
 
 def _trajectory(job: JobRecord, settings: Settings) -> Path:
@@ -199,7 +218,7 @@ def _trajectory(job: JobRecord, settings: Settings) -> Path:
             f"job {job.id} is a {job.process} job; only simulate jobs have a trajectory"
         )
     require_successful(job)
-    path = trajectory_path(settings.data_dir, job.id)
+    path = existing_trajectory_path(settings.data_dir, job.id)
     if not path.is_file():  # pragma: no cover - a successful run always wrote it
         raise problems.not_found(f"the trajectory of job {job.id} is missing from the data folder")
     return path
@@ -214,9 +233,8 @@ def _trajectory(job: JobRecord, settings: Settings) -> Path:
 def trajectory(job: JobDep, settings: SettingsDep) -> FileResponse:
     # The file is written under a temporary name and renamed when complete,
     # and is served only once the job is successful: a partial file is never visible.
-    return FileResponse(
-        _trajectory(job, settings), media_type="application/x-hdf5", filename=f"{job.id}.h5"
-    )
+    path = _trajectory(job, settings)
+    return FileResponse(path, media_type="application/x-hdf5", filename=f"{job.id}.h5md")
 
 
 @router.get(
