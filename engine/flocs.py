@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 from .neighbors import VerletList
-from .scene import COH_RANGE_OVER_D
+from .scene import bond_distance
 
 
 @njit(inline="always", cache=True)
@@ -53,11 +53,6 @@ def label_from_pairs(x, start, nbr, shift, bond_distance, labels):
             n_f += 1
         labels[i] = root_label[r]
     return n_f
-
-
-def bond_distance(D: float) -> float:
-    """Centre distance below which two particles are bonded: D + lambda/2."""
-    return D * (1.0 + 0.5 * COH_RANGE_OVER_D)
 
 
 def label_flocs(positions: np.ndarray, D: float, Lx: float, Ly: float) -> tuple[np.ndarray, int]:

@@ -1,20 +1,34 @@
-"""The steady Taylor-Green cellular flow (docs/model.md §2).
+"""The carrier flow, one pluggable piece (docs/model.md §2).
 
-    u_f(x, y) =  (1/pi) sin(pi x) cos(pi y)
-    v_f(x, y) = -(1/pi) cos(pi x) sin(pi y)
+A flow is a small NamedTuple record (its parameters, which numba passes to
+the kernels by value) whose class also states the flow's geometry: its
+``period`` (the box must hold a whole number of periods, checked by the
+Scene) and a ``stagnation_point`` where the strain pulls two particles apart
+along x (the binary scene's placement). Its velocity field is one numba
+function registered with :func:`register_flow`; the stepper calls
+:func:`velocity_field`, which numba resolves at compile time to the
+registered implementation of the record's class (no cost over a direct
+call, and numba's on-disk cache keeps working, which passing a compiled
+function as an argument or closing over it would not).
 
-Four counter-rotating cells in the 2 x 2 box, period 2 in x and y, maximum
-speed 1/pi, stagnation points at integer (x, y). Divergence-free. Positions may
-be unwrapped (the engine keeps them so between neighbour-list rebuilds): the
-field is periodic, so no wrapping is needed to evaluate it.
+Positions may be unwrapped (the engine keeps them so between
+neighbour-list rebuilds): a flow must be periodic, so no wrapping is needed
+to evaluate it.
+
+Adding a flow: its record class, its field function (same signature as
+``_cellular_field``), ``register_flow(cls, field)``, and the Scene's choice
+of it (``Scene.flow``).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 INV_PI = 1.0 / math.pi
 
@@ -72,39 +86,103 @@ def sincospi(x):
     return sign * s1, sign * c1
 
 
+class CellularFlow(NamedTuple):
+    """The steady Taylor-Green cellular flow (docs/model.md §2.1):
+
+        u_f(x, y) =  U sin(pi x) cos(pi y)
+        v_f(x, y) = -U cos(pi x) sin(pi y),   U = 1/pi in units of U0
+
+    Four counter-rotating cells in the 2 x 2 box, divergence-free, stream
+    function psi = U sin(pi x) sin(pi y) / pi, stagnation points at the
+    integer points.
+    """
+
+    speed: float = INV_PI
+
+    @property
+    def period(self) -> tuple[float, float]:
+        """Spatial period in x and y (the box sides must be multiples of it)."""
+        return (2.0, 2.0)
+
+    @property
+    def stagnation_point(self) -> tuple[float, float]:
+        """A hyperbolic stagnation point whose strain separates a pair along x."""
+        return (1.0, 1.0)
+
+    def scratch(self, n: int) -> np.ndarray:
+        """Work space of the field evaluation for n particles."""
+        return np.zeros((2, 2 * n))
+
+    def stream_function(self, positions: np.ndarray) -> np.ndarray:
+        """psi with u = d psi/dy, v = -d psi/dx; a tracer keeps psi constant."""
+        p = np.asarray(positions, dtype=float)
+        return self.speed * np.sin(np.pi * p[..., 0]) * np.sin(np.pi * p[..., 1]) / math.pi
+
+
 @njit(inline="always", cache=True)
-def cellular_velocity(x, y):
-    """Fluid velocity (u_f, v_f) at one point; units of U0."""
-    sx, cx = sincospi(x)
-    sy, cy = sincospi(y)
-    return INV_PI * sx * cy, -INV_PI * cx * sy
+def _cellular_field(flow, x, uf, scratch):
+    """u_f at every particle of x (N, 2) into uf (N, 2); x C-contiguous.
+
+    The sines and cosines are computed in one flat, branch-free loop over all
+    2N coordinates (scratch rows of length 2N), which the compiler
+    vectorises; evaluating them particle by particle through the (N, 2)
+    layout does not vectorise and was 4x slower (22 vs 5.5 ns a particle,
+    measured).
+    """
+    xf = x.reshape(-1)
+    sin_pi = scratch[0]
+    cos_pi = scratch[1]
+    for k in range(xf.shape[0]):
+        sin_pi[k], cos_pi[k] = sincospi(xf[k])
+    for i in range(x.shape[0]):
+        uf[i, 0] = flow.speed * sin_pi[2 * i] * cos_pi[2 * i + 1]
+        uf[i, 1] = -flow.speed * cos_pi[2 * i] * sin_pi[2 * i + 1]
 
 
-@njit(cache=True)
-def cellular_velocity_field(positions, out):
-    """Fill out (N, 2) with the fluid velocity at positions (N, 2)."""
-    for i in range(positions.shape[0]):
-        out[i, 0], out[i, 1] = cellular_velocity(positions[i, 0], positions[i, 1])
-    return out
+#: flow record class -> its compiled field function (flow, x, uf, scratch)
+_FIELDS: dict[type, Any] = {}
 
 
-def velocity(positions: np.ndarray) -> np.ndarray:
-    """Fluid velocity at an (N, 2) array of points (plain NumPy, for analysis)."""
-    p = np.asarray(positions, dtype=float)
-    x, y = p[..., 0], p[..., 1]
-    return np.stack(
-        (
-            INV_PI * np.sin(np.pi * x) * np.cos(np.pi * y),
-            -INV_PI * np.cos(np.pi * x) * np.sin(np.pi * y),
-        ),
-        axis=-1,
-    )
+def register_flow(cls: type, field: Callable[..., None]) -> None:
+    """Make ``velocity_field`` evaluate records of class ``cls`` with ``field``
+    (an ``@njit(inline="always", cache=True)`` function)."""
+    _FIELDS[cls] = field
+
+
+def velocity_field(flow, x, uf, scratch):
+    """Fill uf (N, 2) with the fluid velocity of ``flow`` at x (N, 2).
+
+    Callable from Python and from numba kernels alike.
+    """
+    _FIELDS[type(flow)](flow, x, uf, scratch)
+
+
+@overload(velocity_field, inline="always")
+def _velocity_field_numba(flow, x, uf, scratch):
+    if isinstance(flow, types.BaseNamedTuple) and flow.instance_class in _FIELDS:
+        field = _FIELDS[flow.instance_class]
+
+        def impl(flow, x, uf, scratch):
+            field(flow, x, uf, scratch)
+
+        return impl
+    return None
+
+
+register_flow(CellularFlow, _cellular_field)
+
+
+def velocity(positions: np.ndarray, flow: Any = None) -> np.ndarray:
+    """Fluid velocity at an (..., 2) array of points (for analysis and tests),
+    by the same implementation the engine steps with."""
+    flow = CellularFlow() if flow is None else flow
+    p = np.ascontiguousarray(np.asarray(positions, dtype=float))
+    x = p.reshape(-1, 2)
+    out = np.empty_like(x)
+    velocity_field(flow, x, out, flow.scratch(len(x)))
+    return out.reshape(p.shape)
 
 
 def stream_function(positions: np.ndarray) -> np.ndarray:
-    """psi with u = d psi/dy, v = -d psi/dx: psi = sin(pi x) sin(pi y) / pi^2.
-
-    Streamlines are level sets of psi: a tracer keeps psi constant.
-    """
-    p = np.asarray(positions, dtype=float)
-    return np.sin(np.pi * p[..., 0]) * np.sin(np.pi * p[..., 1]) / math.pi**2
+    """The cellular flow's stream function at (..., 2) points."""
+    return CellularFlow().stream_function(positions)

@@ -40,50 +40,22 @@ complete step. Why this scheme:
 The kernel runs whole steps without returning to Python and rebuilds the
 Verlet list itself when a particle has moved more than half the skin.
 Status codes come back in `info` (see the STATUS_* constants); the caller
-turns them into SimulationError.
+turns them into SimulationError. What two particles do to each other is
+forces.pair_interaction (the same composition the diagnostics use); the
+fluid velocity is the scene's flow record, evaluated by flow.velocity_field.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-from .flow import INV_PI, sincospi
-from .forces import (
-    cohesion,
-    hertz_normal,
-    lubrication_normal_rate,
-    lubrication_tangential,
-    tangential_spring,
-)
+from .flow import velocity_field
+from .forces import explicit_force, pair_interaction
 from .neighbors import rebuild_list
-
-# indices into the float parameter array `prm`
-P_DT = 0
-P_ST = 1
-P_W = 2
-P_MASS = 3
-P_INERTIA = 4
-P_D = 5
-P_ZETA_MIN = 6
-P_LUB = 7
-P_LAM = 8
-P_CO = 9
-P_KN = 10
-P_DN = 11
-P_KT = 12
-P_DT_DAMP = 13
-P_FRICTION = 14
-P_U_FLOOR = 15
-P_MAX_OVERLAP = 16
-P_LX = 17
-P_LY = 18
-P_RC_LIST = 19
-P_HALF_SKIN = 20
-P_K2_SLOPE = 21
-N_PRM = 22
 
 # indices into the int64 array `info`
 I_STATUS = 0
@@ -101,68 +73,91 @@ STATUS_NOT_FINITE = 2
 STATUS_CAPACITY = 3
 
 
+class StepParams(NamedTuple):
+    """Parameters of the time step that are not the pair model's."""
+
+    dt: float
+    St: float
+    W: float  # settling velocity (gravity along -y)
+    mass: float
+    inertia: float
+    Lx: float
+    Ly: float
+    list_cutoff: float  # centre distance of the Verlet list
+    half_skin: float  # displacement that triggers a rebuild
+
+
+def step_params(scene) -> StepParams:
+    return StepParams(
+        dt=scene.time_step,
+        St=scene.St,
+        W=scene.W,
+        mass=scene.mass,
+        inertia=scene.inertia,
+        Lx=scene.Lx,
+        Ly=scene.Ly,
+        list_cutoff=scene.list_cutoff,
+        half_skin=0.5 * scene.skin * scene.D,
+    )
+
+
+class Particles(NamedTuple):
+    """Per-particle arrays of a run: positions x (N, 2) (unwrapped between
+    rebuilds), velocities u (N, 2), omega w (N,), the fluid velocity uf (N, 2),
+    pair forces F (N, 2) and torques T (N,), the positions at the last list
+    build x_ref (N, 2), and the flow's scratch space."""
+
+    x: np.ndarray
+    u: np.ndarray
+    w: np.ndarray
+    uf: np.ndarray
+    F: np.ndarray
+    T: np.ndarray
+    x_ref: np.ndarray
+    flow_scratch: np.ndarray
+
+
+class PairLists(NamedTuple):
+    """The Verlet half list (CSR: start, nbr, image shift) with each pair's
+    contact state (tangential spring, Hertz stiffness kn; kn = 0: no
+    contact), and the lubricated pairs of the last force evaluation (i, j,
+    unit vector n, and the factor 1 - exp(-dt/2 rate) of the exact sweep)."""
+
+    start: np.ndarray
+    nbr: np.ndarray
+    shift: np.ndarray
+    spring: np.ndarray
+    kn: np.ndarray
+    lub_i: np.ndarray
+    lub_j: np.ndarray
+    lub_n: np.ndarray
+    lub_fac: np.ndarray
+
+
 @njit(inline="always", cache=True)
-def pair_forces(
-    x,
-    u,
-    w,
-    F,
-    T,
-    start,
-    nbr,
-    shift,
-    spring,
-    kn_pair,
-    lub_i,
-    lub_j,
-    lub_n,
-    lub_fac,
-    prm,
-    do_contact,
-    do_friction,
-    do_lub,
-    do_coh,
-    info,
-    stats,
-):
+def pair_forces(x, u, w, F, T, lists, pair, info, stats):
     """Pair forces and torques of the current state into F (N,2), T (N,).
 
-    Also fills the list of lubricated pairs (lub_i, lub_j, lub_n, lub_fac)
-    used by the exact normal-lubrication sweeps, advances the tangential
-    springs by dt, starts and ends contacts (kn_pair[k] holds the Hertz
-    stiffness of pair k's current contact, 0 when not in contact). Returns the number of lubricated
-    pairs, or -1 with info[I_STATUS] set when an overlap exceeds the bound.
-    stats[0] keeps the largest overlap seen (absolute).
+    Also fills the list of lubricated pairs used by the exact
+    normal-lubrication sweeps and keeps each pair's contact state (see
+    forces.pair_interaction). Returns the number of lubricated pairs, or -1
+    with info[I_STATUS] set when an overlap exceeds the bound. stats[0] keeps
+    the largest overlap seen (absolute).
     """
+    start = lists.start
+    nbr = lists.nbr
+    shift = lists.shift
+    spring = lists.spring
+    kn_pair = lists.kn
+    lub_i = lists.lub_i
+    lub_j = lists.lub_j
+    lub_n = lists.lub_n
+    lub_fac = lists.lub_fac
     n = x.shape[0]
-    dt = prm[P_DT]
-    D = prm[P_D]
-    R = 0.5 * D
-    zeta_min = prm[P_ZETA_MIN]
-    h = prm[P_LUB]
-    lam = prm[P_LAM]
-    Co = prm[P_CO]
-    St = prm[P_ST]
-    kn_coef = prm[P_KN]
-    d_n = prm[P_DN]
-    k_t = prm[P_KT]
-    d_t = prm[P_DT_DAMP]
-    mu_f = prm[P_FRICTION]
-    u_floor = prm[P_U_FLOOR]
-    max_overlap = prm[P_MAX_OVERLAP]
-    k2_slope = prm[P_K2_SLOPE]
-    half_m_over_st = 0.5 * prm[P_MASS] / St
-    half_dt = 0.5 * dt
-    reach = 0.0
-    if do_contact:
-        reach = zeta_min
-    if do_lub and h > reach:
-        reach = h
-    if do_coh and lam > reach:
-        reach = lam
-    coh_contact = cohesion(zeta_min, lam, Co)
-    r_int = D + reach
-    r_int2 = r_int * r_int
+    D = pair.D
+    R = pair.R
+    half_dt = 0.5 * pair.dt
+    r_int2 = pair.interaction_distance2
     max_delta = stats[0]
     for i in range(n):
         F[i, 0] = 0.0
@@ -198,53 +193,27 @@ def pair_forces(
             gn = gx * nx + gy * ny
             gt = gy * nx - gx * ny
             wt = R * (wi + w[j])
-            fn = 0.0  # along +n, on i
-            ft = 0.0  # along t, on i
-            if zeta <= zeta_min:
-                if do_contact:
-                    delta = zeta_min - zeta
-                    if delta > max_delta:
-                        max_delta = delta
-                    if delta > max_overlap:
-                        info[I_STATUS] = STATUS_OVERLAP
-                        info[I_P1] = i
-                        info[I_P2] = j
-                        stats[0] = max_delta
-                        return -1
-                    kn = kn_pair[k]
-                    if kn == 0.0:
-                        # first step of this contact: the approach speed u_in
-                        # (floored) sets the stiffness for the contact's life
-                        kn = kn_coef / math.sqrt(gn if gn > u_floor else u_floor)
-                        kn_pair[k] = kn
-                        spring[k] = 0.0
-                    fnc = hertz_normal(delta, gn, kn, d_n)
-                    fn -= fnc
-                    if do_friction:
-                        gct = gt + wt
-                        spr = spring[k] + dt * gct
-                        ftc, spr = tangential_spring(spr, gct, k_t, d_t, mu_f * abs(fnc))
-                        spring[k] = spr
-                        ft += ftc
-                # Cohesion is held at its zeta_min value in contact (a
-                # deliberate extension of the paper, docs/model.md §5.6);
-                # lubrication acts for zeta > zeta_min only (docs/model.md §5.1).
-                if do_coh:
-                    fn += coh_contact
-            else:
-                if kn_pair[k] != 0.0:
-                    kn_pair[k] = 0.0
-                    spring[k] = 0.0
-                if do_lub and zeta <= h:
-                    ft += lubrication_tangential(zeta, gt, wt, half_m_over_st, D, k2_slope)
-                    lub_i[n_lub] = i
-                    lub_j[n_lub] = j
-                    lub_n[n_lub, 0] = nx
-                    lub_n[n_lub, 1] = ny
-                    lub_fac[n_lub] = 1.0 - math.exp(-half_dt * lubrication_normal_rate(zeta, D, St))
-                    n_lub += 1
-                if do_coh and zeta <= lam:
-                    fn += cohesion(zeta, lam, Co)
+            kn_old = kn_pair[k]
+            terms = pair_interaction(zeta, gn, gt, wt, kn_old, spring[k], pair, True)
+            if terms.overlap > max_delta:
+                max_delta = terms.overlap
+            if terms.overlap > pair.max_overlap:
+                info[I_STATUS] = STATUS_OVERLAP
+                info[I_P1] = i
+                info[I_P2] = j
+                stats[0] = max_delta
+                return -1
+            if terms.kn != 0.0 or kn_old != 0.0:  # in contact, or just out of it
+                kn_pair[k] = terms.kn
+                spring[k] = terms.spring
+            if terms.lubrication_rate > 0.0:
+                lub_i[n_lub] = i
+                lub_j[n_lub] = j
+                lub_n[n_lub, 0] = nx
+                lub_n[n_lub, 1] = ny
+                lub_fac[n_lub] = 1.0 - math.exp(-half_dt * terms.lubrication_rate)
+                n_lub += 1
+            fn, ft = explicit_force(terms)  # on i, along n and t
             fx = fn * nx - ft * ny
             fy = fn * ny + ft * nx
             fxi += fx
@@ -262,8 +231,12 @@ def pair_forces(
 
 
 @njit(inline="always", cache=True)
-def lubrication_sweep(u, lub_i, lub_j, lub_n, lub_fac, n_lub, reverse):
+def lubrication_sweep(u, lists, n_lub, reverse):
     """Exact half-step of normal lubrication, pair by pair (Gauss-Seidel)."""
+    lub_i = lists.lub_i
+    lub_j = lists.lub_j
+    lub_n = lists.lub_n
+    lub_fac = lists.lub_fac
     for q in range(n_lub):
         p = n_lub - 1 - q if reverse else q
         i = lub_i[p]
@@ -288,24 +261,6 @@ def drag(u, uf, W, E):
 
 
 @njit(inline="always", cache=True)
-def fluid_velocity(x, uf, sin_pi, cos_pi):
-    """u_f at every particle (docs/model.md §2), from sin and cos of pi times each coordinate.
-
-    The sines and cosines are computed in one flat, branch-free loop over
-    all 2N coordinates (scratch arrays sin_pi, cos_pi of length 2N), which
-    the compiler vectorises; evaluating them particle by particle through
-    the (N, 2) layout does not vectorise and was 4x slower (22 vs 5.5 ns a
-    particle, measured). Same numbers as flow.cellular_velocity.
-    """
-    xf = x.reshape(-1)
-    for k in range(xf.shape[0]):
-        sin_pi[k], cos_pi[k] = sincospi(xf[k])
-    for i in range(x.shape[0]):
-        uf[i, 0] = INV_PI * sin_pi[2 * i] * cos_pi[2 * i + 1]
-        uf[i, 1] = -INV_PI * cos_pi[2 * i] * sin_pi[2 * i + 1]
-
-
-@njit(inline="always", cache=True)
 def kick(u, w, F, T, a_m, a_i):
     for i in range(u.shape[0]):
         u[i, 0] += a_m * F[i, 0]
@@ -314,53 +269,41 @@ def kick(u, w, F, T, a_m, a_i):
 
 
 @njit(cache=True)
-def advance(
-    n_steps,
-    x,
-    u,
-    w,
-    uf,
-    F,
-    T,
-    x_ref,
-    sin_pi,
-    cos_pi,
-    start,
-    nbr,
-    shift,
-    spring,
-    kn_pair,
-    lub_i,
-    lub_j,
-    lub_n,
-    lub_fac,
-    prm,
-    do_contact,
-    do_friction,
-    do_lub,
-    do_coh,
-    info,
-    stats,
-):
+def evaluate(state, lists, pair, flow, info, stats):
+    """Fluid velocity and pair forces of the current state (before the first
+    chunk, and for tests). Returns the number of lubricated pairs or -1."""
+    velocity_field(flow, state.x, state.uf, state.flow_scratch)
+    return pair_forces(state.x, state.u, state.w, state.F, state.T, lists, pair, info, stats)
+
+
+@njit(cache=True)
+def advance(n_steps, state, lists, step, pair, flow, info, stats):
     """Advance the state by n_steps complete steps (in place).
 
     On entry F, T, uf and the lubrication list must belong to the current x
-    (call pair_forces once before the first chunk). info[I_STEPS] counts the
+    (call evaluate once before the first chunk). info[I_STEPS] counts the
     steps done; on failure info[I_STATUS] != 0 and the state is that of the
     failing step. Returns nothing; everything is in the arrays.
     """
+    x = state.x
+    u = state.u
+    w = state.w
+    uf = state.uf
+    F = state.F
+    T = state.T
+    x_ref = state.x_ref
     n = x.shape[0]
-    dt = prm[P_DT]
-    St = prm[P_ST]
-    W = prm[P_W]
-    hdt_m = 0.5 * dt / prm[P_MASS]
-    hdt_i = 0.5 * dt / prm[P_INERTIA]
+    dt = step.dt
+    St = step.St
+    W = step.W
+    hdt_m = 0.5 * dt / step.mass
+    hdt_i = 0.5 * dt / step.inertia
     E = math.exp(-dt / St)
     E_half = math.exp(-0.5 * dt / St)
-    Lx = prm[P_LX]
-    Ly = prm[P_LY]
-    rc_list = prm[P_RC_LIST]
-    lim2 = prm[P_HALF_SKIN] * prm[P_HALF_SKIN]
+    Lx = step.Lx
+    Ly = step.Ly
+    rc_list = step.list_cutoff
+    lim2 = step.half_skin * step.half_skin
     n_lub = info[I_N_LUB]
     n_pairs = info[I_N_PAIRS]
     info[I_STEPS] = 0
@@ -369,8 +312,8 @@ def advance(
     # first O half-step
     drag(u, uf, W, E_half)
     if n_lub > 0:
-        lubrication_sweep(u, lub_i, lub_j, lub_n, lub_fac, n_lub, False)
-    for step in range(n_steps):
+        lubrication_sweep(u, lists, n_lub, False)
+    for step_k in range(n_steps):
         # B(dt/2) + A(dt) + fluid velocity at the new positions
         rebuild = False
         for i in range(n):
@@ -383,7 +326,7 @@ def advance(
             ey = x[i, 1] - x_ref[i, 1]
             if not ex * ex + ey * ey < lim2:  # also true for NaN
                 rebuild = True
-        fluid_velocity(x, uf, sin_pi, cos_pi)
+        velocity_field(flow, x, uf, state.flow_scratch)
         if rebuild:
             for i in range(n):
                 if not (
@@ -395,84 +338,42 @@ def advance(
                 ):
                     info[I_STATUS] = STATUS_NOT_FINITE
                     info[I_P1] = i
-                    info[I_STEPS] = step + 1
+                    info[I_STEPS] = step_k + 1
                     return
-            got = rebuild_list(x, Lx, Ly, rc_list, start, nbr, shift, spring, kn_pair, n_pairs)
+            got = rebuild_list(
+                x,
+                Lx,
+                Ly,
+                rc_list,
+                lists.start,
+                lists.nbr,
+                lists.shift,
+                lists.spring,
+                lists.kn,
+                n_pairs,
+            )
             if got < 0:
                 info[I_STATUS] = STATUS_CAPACITY
                 info[I_P1] = -got
-                info[I_STEPS] = step + 1
+                info[I_STEPS] = step_k + 1
                 return
             n_pairs = got
             info[I_N_PAIRS] = n_pairs
             info[I_REBUILDS] += 1
             x_ref[:, :] = x
-        n_lub = pair_forces(
-            x,
-            u,
-            w,
-            F,
-            T,
-            start,
-            nbr,
-            shift,
-            spring,
-            kn_pair,
-            lub_i,
-            lub_j,
-            lub_n,
-            lub_fac,
-            prm,
-            do_contact,
-            do_friction,
-            do_lub,
-            do_coh,
-            info,
-            stats,
-        )
+        n_lub = pair_forces(x, u, w, F, T, lists, pair, info, stats)
         if n_lub < 0:
-            info[I_STEPS] = step + 1
+            info[I_STEPS] = step_k + 1
             return
         kick(u, w, F, T, hdt_m, hdt_i)
         # O(dt/2) of this step merged with O(dt/2) of the next
         if n_lub > 0:
-            lubrication_sweep(u, lub_i, lub_j, lub_n, lub_fac, n_lub, True)
-        if step < n_steps - 1:
+            lubrication_sweep(u, lists, n_lub, True)
+        if step_k < n_steps - 1:
             drag(u, uf, W, E)
             if n_lub > 0:
-                lubrication_sweep(u, lub_i, lub_j, lub_n, lub_fac, n_lub, False)
+                lubrication_sweep(u, lists, n_lub, False)
         else:
             drag(u, uf, W, E_half)
     info[I_N_LUB] = n_lub
     info[I_STEPS] = n_steps
-
-
-def parameter_array(scene) -> np.ndarray:
-    """The float parameters of the kernel for a Scene (see P_* indices)."""
-    from .scene import FRICTION, K2_SLOPES
-
-    c = scene.contact_coefficients()
-    prm = np.zeros(N_PRM)
-    prm[P_DT] = scene.time_step
-    prm[P_ST] = scene.St
-    prm[P_W] = scene.W
-    prm[P_MASS] = scene.mass
-    prm[P_INERTIA] = scene.inertia
-    prm[P_D] = scene.D
-    prm[P_ZETA_MIN] = scene.zeta_min
-    prm[P_LUB] = scene.lub_range
-    prm[P_LAM] = scene.coh_range
-    prm[P_CO] = scene.Co
-    prm[P_KN] = c["kn_coef"]
-    prm[P_DN] = c["d_n"]
-    prm[P_KT] = c["k_t"]
-    prm[P_DT_DAMP] = c["d_t"]
-    prm[P_FRICTION] = FRICTION
-    prm[P_U_FLOOR] = scene.approach_speed_floor
-    prm[P_MAX_OVERLAP] = scene.max_overlap * scene.D
-    prm[P_LX] = scene.Lx
-    prm[P_LY] = scene.Ly
-    prm[P_RC_LIST] = scene.list_cutoff
-    prm[P_HALF_SKIN] = 0.5 * scene.skin * scene.D
-    prm[P_K2_SLOPE] = K2_SLOPES[scene.lub_k2]
-    return prm

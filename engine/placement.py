@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 
 from .neighbors import cell_grid
-from .scene import COH_RANGE_OVER_D, Scene
+from .scene import Scene
 
 #: candidate positions drawn per batch during random sequential addition
 _BATCH = 4096
@@ -67,7 +67,7 @@ def random_positions(scene: Scene) -> np.ndarray:
     """
     n = scene.n_particles
     # a hair above lambda/2 so that no initial pair counts as bonded
-    min_dist = scene.D * (1.0 + 0.5 * COH_RANGE_OVER_D) * (1.0 + 1e-9)
+    min_dist = scene.bond_distance * (1.0 + 1e-9)
     ncx, ncy = cell_grid(scene.Lx, scene.Ly, min_dist, n)
     if ncx < 3 or ncy < 3:
         ncx = ncy = 1  # one cell: all-pairs check
@@ -90,12 +90,14 @@ def random_positions(scene: Scene) -> np.ndarray:
 
 
 def binary_positions(scene: Scene) -> np.ndarray:
-    """Two particles left and right of the stagnation point (1, 1), gap lambda/2.
+    """Two particles left and right of the flow's stagnation point (docs/model.md
+    §7.2), gap lambda/2, so centre distance the bond distance.
 
     Particle 0 is the left one: the binary scene records its forces.
     """
-    half = 0.5 * (scene.D + 0.5 * scene.coh_range)
-    return np.array([[1.0 - half, 1.0], [1.0 + half, 1.0]])
+    half = 0.5 * scene.bond_distance
+    x0, y0 = scene.flow.stagnation_point
+    return np.array([[x0 - half, y0], [x0 + half, y0]])
 
 
 def initial_positions(scene: Scene) -> np.ndarray:

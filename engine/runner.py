@@ -19,15 +19,8 @@ from numba import njit
 
 from . import integrate as ig
 from .errors import SimulationError
-from .flocs import bond_distance, label_from_pairs
-from .flow import cellular_velocity_field
-from .forces import (
-    cohesion,
-    hertz_normal,
-    lubrication_normal,
-    lubrication_tangential,
-    tangential_spring,
-)
+from .flocs import label_from_pairs
+from .forces import pair_interaction, pair_model
 from .neighbors import VerletList
 from .placement import initial_positions
 from .result import FORCE_COMPONENTS, Result
@@ -41,39 +34,29 @@ CHUNK_PARTICLE_STEPS = 4_000_000
 
 
 @njit(cache=True)
-def force_components(
-    i,
-    x,
-    u,
-    w,
-    uf,
-    start,
-    nbr,
-    shift,
-    spring,
-    kn_pair,
-    prm,
-    do_contact,
-    do_friction,
-    do_lub,
-    do_coh,
-    out,
-):
+def force_components(i, state, lists, step, pair, out):
     """Every force on particle i at the current state, by component.
 
     out (6, 2) receives drag, gravity, lubrication (normal by its formula,
     although the integrator applies it implicitly, plus tangential), cohesion,
     contact (normal + tangential from the stored spring, not advanced) and the
-    net force. Diagnostics only: called at output times, never in the loop.
+    net force, from the same pair_interaction as the integrator. Diagnostics
+    only: called at output times, never in the loop.
     """
-    D = prm[ig.P_D]
-    R = 0.5 * D
-    St = prm[ig.P_ST]
-    m = prm[ig.P_MASS]
+    x = state.x
+    u = state.u
+    w = state.w
+    uf = state.uf
+    start = lists.start
+    nbr = lists.nbr
+    shift = lists.shift
+    R = pair.R
+    m = step.mass
+    St = step.St
     out[:, :] = 0.0
     out[0, 0] = -(m / St) * (u[i, 0] - uf[i, 0])
     out[0, 1] = -(m / St) * (u[i, 1] - uf[i, 1])
-    out[1, 1] = -m * prm[ig.P_W] / St
+    out[1, 1] = -m * step.W / St
     n = x.shape[0]
     for a in range(n):
         for k in range(start[a], start[a + 1]):
@@ -85,42 +68,20 @@ def force_components(
             d = math.sqrt(dx * dx + dy * dy)
             nx = dx / d
             ny = dy / d
-            zeta = d - D
+            zeta = d - pair.D
             gx = u[a, 0] - u[b, 0]
             gy = u[a, 1] - u[b, 1]
             gn = gx * nx + gy * ny
             gt = gy * nx - gx * ny
             wt = R * (w[a] + w[b])
-            sign = 1.0 if a == i else -1.0  # components computed as force on a
-            if zeta <= prm[ig.P_ZETA_MIN]:
-                if do_contact and kn_pair[k] > 0.0:
-                    fnc = hertz_normal(prm[ig.P_ZETA_MIN] - zeta, gn, kn_pair[k], prm[ig.P_DN])
-                    ft = 0.0
-                    if do_friction:
-                        # the stored spring, not advanced: a diagnostic only
-                        ft, _ = tangential_spring(
-                            spring[k],
-                            gt + wt,
-                            prm[ig.P_KT],
-                            prm[ig.P_DT_DAMP],
-                            prm[ig.P_FRICTION] * abs(fnc),
-                        )
-                    out[4, 0] += sign * (-fnc * nx - ft * ny)
-                    out[4, 1] += sign * (-fnc * ny + ft * nx)
-                if do_coh:
-                    fc = cohesion(prm[ig.P_ZETA_MIN], prm[ig.P_LAM], prm[ig.P_CO])
-                    out[3, 0] += sign * fc * nx
-                    out[3, 1] += sign * fc * ny
-            else:
-                if do_lub and zeta <= prm[ig.P_LUB]:
-                    fn = lubrication_normal(zeta, gn, m, D, St)
-                    ft = lubrication_tangential(zeta, gt, wt, 0.5 * m / St, D, prm[ig.P_K2_SLOPE])
-                    out[2, 0] += sign * (fn * nx - ft * ny)
-                    out[2, 1] += sign * (fn * ny + ft * nx)
-                if do_coh and zeta <= prm[ig.P_LAM]:
-                    fc = cohesion(zeta, prm[ig.P_LAM], prm[ig.P_CO])
-                    out[3, 0] += sign * fc * nx
-                    out[3, 1] += sign * fc * ny
+            sign = 1.0 if a == i else -1.0  # terms are the force on a
+            p = pair_interaction(zeta, gn, gt, wt, lists.kn[k], lists.spring[k], pair, False)
+            out[2, 0] += sign * (p.lubrication_n * nx - p.lubrication_t * ny)
+            out[2, 1] += sign * (p.lubrication_n * ny + p.lubrication_t * nx)
+            out[3, 0] += sign * p.cohesion_n * nx
+            out[3, 1] += sign * p.cohesion_n * ny
+            out[4, 0] += sign * (p.contact_n * nx - p.contact_t * ny)
+            out[4, 1] += sign * (p.contact_n * ny + p.contact_t * nx)
     for c in range(5):
         out[5, 0] += out[c, 0]
         out[5, 1] += out[c, 1]
@@ -133,47 +94,43 @@ class _State:
         n = scene.n_particles
         self.scene = scene
         if initial is None:
-            self.x = initial_positions(scene)
-            self.u = np.zeros((n, 2))
-            self.w = np.zeros(n)
+            x = initial_positions(scene)
+            u = np.zeros((n, 2))
+            w = np.zeros(n)
         else:
-            self.x, self.u, self.w = initial.arrays(n)
-        self.uf = np.zeros((n, 2))
-        self.F = np.zeros((n, 2))
-        self.T = np.zeros(n)
-        self.sin_pi = np.zeros(2 * n)  # scratch of the flow evaluation
-        self.cos_pi = np.zeros(2 * n)
+            x, u, w = initial.arrays(n)
+        self.flow = scene.flow
         cap = scene.pair_capacity
         self.nl = VerletList(n, cap)
-        self.nl.rebuild(self.x, scene.Lx, scene.Ly, scene.list_cutoff)
-        self.x_ref = self.x.copy()
-        self.lub_i = np.zeros(cap, np.int64)
-        self.lub_j = np.zeros(cap, np.int64)
-        self.lub_n = np.zeros((cap, 2))
-        self.lub_fac = np.zeros(cap)
-        self.prm = ig.parameter_array(scene)
-        self.flags = (
-            scene.contact,
-            scene.contact and scene.friction,
-            scene.lubrication,
-            scene.uses_cohesion,
+        self.nl.rebuild(x, scene.Lx, scene.Ly, scene.list_cutoff)
+        self.particles = ig.Particles(
+            x=x,
+            u=u,
+            w=w,
+            uf=np.zeros((n, 2)),
+            F=np.zeros((n, 2)),
+            T=np.zeros(n),
+            x_ref=x.copy(),
+            flow_scratch=self.flow.scratch(n),
         )
+        nl = self.nl
+        self.lists = ig.PairLists(
+            start=nl.start,
+            nbr=nl.nbr,
+            shift=nl.shift,
+            spring=nl.spring,
+            kn=nl.kn,
+            lub_i=np.zeros(cap, np.int64),
+            lub_j=np.zeros(cap, np.int64),
+            lub_n=np.zeros((cap, 2)),
+            lub_fac=np.zeros(cap),
+        )
+        self.step = ig.step_params(scene)
+        self.pair = pair_model(scene)
         self.info = np.zeros(ig.N_INFO, np.int64)
         self.info[ig.I_N_PAIRS] = self.nl.n_pairs
         self.stats = np.zeros(1)
-        cellular_velocity_field(self.x, self.uf)
-        n_lub = ig.pair_forces(
-            self.x,
-            self.u,
-            self.w,
-            self.F,
-            self.T,
-            *self._lists(),
-            self.prm,
-            *self.flags,
-            self.info,
-            self.stats,
-        )
+        n_lub = ig.evaluate(self.particles, self.lists, self.pair, self.flow, self.info, self.stats)
         self.info[ig.I_N_LUB] = max(n_lub, 0)
         if n_lub < 0:
             raise SimulationError(
@@ -183,35 +140,26 @@ class _State:
                 particles=(self.info[ig.I_P1], self.info[ig.I_P2]),
             )
 
-    def _lists(self):
-        nl = self.nl
-        return (
-            nl.start,
-            nl.nbr,
-            nl.shift,
-            nl.spring,
-            nl.kn,
-            self.lub_i,
-            self.lub_j,
-            self.lub_n,
-            self.lub_fac,
-        )
+    @property
+    def x(self) -> np.ndarray:
+        return self.particles.x
+
+    @property
+    def u(self) -> np.ndarray:
+        return self.particles.u
+
+    @property
+    def w(self) -> np.ndarray:
+        return self.particles.w
 
     def advance(self, n_steps: int) -> int:
         ig.advance(
             n_steps,
-            self.x,
-            self.u,
-            self.w,
-            self.uf,
-            self.F,
-            self.T,
-            self.x_ref,
-            self.sin_pi,
-            self.cos_pi,
-            *self._lists(),
-            self.prm,
-            *self.flags,
+            self.particles,
+            self.lists,
+            self.step,
+            self.pair,
+            self.flow,
             self.info,
             self.stats,
         )
@@ -220,9 +168,7 @@ class _State:
     def labels(self) -> tuple[np.ndarray, int]:
         labels = np.empty(len(self.x), np.int64)
         nl = self.nl
-        n_f = label_from_pairs(
-            self.x, nl.start, nl.nbr, nl.shift, bond_distance(self.scene.D), labels
-        )
+        n_f = label_from_pairs(self.x, nl.start, nl.nbr, nl.shift, self.scene.bond_distance, labels)
         return labels, n_f
 
     def wrapped_positions(self) -> np.ndarray:
@@ -231,22 +177,7 @@ class _State:
 
     def forces_on(self, i: int) -> np.ndarray:
         out = np.zeros((len(FORCE_COMPONENTS), 2))
-        nl = self.nl
-        force_components(
-            i,
-            self.x,
-            self.u,
-            self.w,
-            self.uf,
-            nl.start,
-            nl.nbr,
-            nl.shift,
-            nl.spring,
-            nl.kn,
-            self.prm,
-            *self.flags,
-            out,
-        )
+        force_components(i, self.particles, self.lists, self.step, self.pair, out)
         return out
 
     def gap(self) -> float:

@@ -26,9 +26,12 @@ Decisions the paper leaves open (docs/model.md §12) are made here:
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+if TYPE_CHECKING:
+    from .flow import CellularFlow
 
 # Collision-model constants of Ray, Kempe & Froehlich (2015), as used by
 # Biegert, Vowinckel & Meiburg (2017).
@@ -66,8 +69,27 @@ SAMPLE_QUANTUM = 0.01
 FRICTION = 0.15
 RESTITUTION = 0.97
 
-#: lubrication coefficient k2 = K2_SLOPE * ln(4 zeta / D) - 0.2526
+#: tangential lubrication (Cox & Brenner 1967, docs/model.md §5.5.2):
+#: k1 = 0.53 ln(4 zeta / D) - 0.9588, k2 = K2_SLOPE ln(4 zeta / D) - 0.2526
+LUB_K1_SLOPE = 0.53
+LUB_K1_INTERCEPT = 0.9588
+LUB_K2_INTERCEPT = 0.2526
 K2_SLOPES = {"paper": 0.13, "goldman": -2.0 / 15.0}
+
+
+def lubrication_coefficients(log4: float, k2_slope: float) -> tuple[float, float]:
+    """(k1, k2) of tangential lubrication at log4 = ln(4 zeta / D).
+
+    Plain Python so that the Scene can use it without numba; forces.py
+    compiles this same function into the kernel.
+    """
+    return LUB_K1_SLOPE * log4 - LUB_K1_INTERCEPT, k2_slope * log4 - LUB_K2_INTERCEPT
+
+
+def bond_distance(D: float) -> float:
+    """Centre distance below which two particles are bonded (one floc):
+    D + lambda/2 (docs/model.md §6)."""
+    return D + 0.5 * (COH_RANGE_OVER_D * D)
 
 
 def default_numerics(
@@ -167,12 +189,12 @@ class Scene(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> Scene:
-        for side, name in ((self.Lx, "Lx"), (self.Ly, "Ly")):
-            periods = side / 2.0
+        for side, name, period in zip((self.Lx, self.Ly), ("Lx", "Ly"), self.flow.period):
+            periods = side / period
             if abs(periods - round(periods)) > 1e-9 or round(periods) < 1:
                 raise ValueError(
-                    f"{name}={side}: the cellular flow has period 2, so the box "
-                    "side must be a positive multiple of 2"
+                    f"{name}={side}: the flow has period {period:g}, so the box "
+                    f"side must be a positive multiple of {period:g}"
                 )
         if self.D >= min(self.Lx, self.Ly) / 3:
             raise ValueError(
@@ -189,7 +211,7 @@ class Scene(BaseModel):
             raise ValueError(f"phi={self.phi} gives fewer than one particle")
         # Exclusion disks of diameter D + lambda/2 must fit: random sequential
         # addition of disks jams near area fraction 0.547; refuse well before.
-        excl = math.pi * n * (self.D * (1 + COH_RANGE_OVER_D / 2)) ** 2 / 4
+        excl = math.pi * n * bond_distance(self.D) ** 2 / 4
         if excl / (self.Lx * self.Ly) > 0.45:
             raise ValueError(
                 f"N={n} particles of D={self.D} cannot be placed without overlap in "
@@ -198,7 +220,7 @@ class Scene(BaseModel):
             )
         if self.list_cutoff >= min(self.Lx, self.Ly) / 2:
             raise ValueError(
-                f"skin={self.skin}: the neighbour-list cutoff D(1.1 + skin) = "
+                f"skin={self.skin}: the neighbour-list cutoff D + range + skin D = "
                 f"{self.list_cutoff:.3g} must stay below half the box side"
             )
         if self.time_step > self.contact_time / 4:
@@ -220,11 +242,25 @@ class Scene(BaseModel):
 
     # ----------------------------------------------------------------- derived
     @property
+    def flow(self) -> CellularFlow:
+        """The carrier flow's record (docs/model.md §2)."""
+        # imported here: flow.py compiles kernels (numba), which validating
+        # a scene or using the laws alone must not load
+        from .flow import CellularFlow
+
+        return CellularFlow()
+
+    @property
+    def bond_distance(self) -> float:
+        return bond_distance(self.D)
+
+    @property
     def n_particles(self) -> int:
         if self.kind == "binary":
             return 2
         if self.N is not None:
             return self.N
+        assert self.phi is not None  # the validator requires N or phi
         return int(round(6 * self.phi * self.Lx * self.Ly / (math.pi * self.D**2)))
 
     @property
@@ -300,10 +336,27 @@ class Scene(BaseModel):
     def n_steps(self) -> int:
         return self.n_samples * self.steps_per_sample
 
+    def pair_term_ranges(self) -> dict[str, float]:
+        """Range (largest surface gap, as a fraction of D) of each enabled pair term."""
+        ranges = {
+            "contact": (self.contact, ZETA_MIN_OVER_D),
+            "lubrication": (self.lubrication, LUB_RANGE_OVER_D),
+            "cohesion": (self.uses_cohesion, COH_RANGE_OVER_D),
+        }
+        return {name: r for name, (on, r) in ranges.items() if on}
+
+    @property
+    def interaction_range(self) -> float:
+        """Largest surface gap at which an enabled pair term acts (0 if none)."""
+        return max(self.pair_term_ranges().values(), default=0.0) * self.D
+
     @property
     def list_cutoff(self) -> float:
-        """Verlet-list cutoff (centre distance): D + h + skin D."""
-        return self.D * (1.0 + LUB_RANGE_OVER_D + self.skin)
+        """Verlet-list cutoff (centre distance): D + r + skin D, where r is the
+        interaction range, but at least lambda/2 so that the list also holds
+        every bonded pair (docs/model.md §6, §11.4)."""
+        reach = max([*self.pair_term_ranges().values(), 0.5 * COH_RANGE_OVER_D])
+        return self.D * (1.0 + reach + self.skin)
 
     @property
     def pair_capacity(self) -> int:
@@ -341,9 +394,8 @@ class Scene(BaseModel):
         """
         if not self.lubrication:
             return math.inf
-        log_min = math.log(4 * ZETA_MIN_OVER_D)
-        k1 = abs(0.53 * log_min - 0.9588)
-        k2 = abs(K2_SLOPES[self.lub_k2] * log_min - 0.2526)
+        k1, k2 = lubrication_coefficients(math.log(4 * ZETA_MIN_OVER_D), K2_SLOPES[self.lub_k2])
+        k1, k2 = abs(k1), abs(k2)
         rate = max(k1, 2.5 * k2, 0.5 * (k1 + 2.5 * k2)) / self.St
         return 0.5 / rate
 

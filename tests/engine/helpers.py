@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 from floclab.engine import integrate as ig
+from floclab.engine.forces import pair_model
 from floclab.engine.neighbors import VerletList
 from floclab.engine.scene import Scene
 
 
 def pair_state(scene: Scene, x, u=None, w=None):
-    """Arrays for calling the kernel's pair_forces on a hand-made state."""
+    """Arrays for calling the kernel's pair forces on a hand-made state."""
     x = np.array(x, dtype=float)
     n = len(x)
     u = np.zeros((n, 2)) if u is None else np.array(u, dtype=float)
@@ -17,49 +18,48 @@ def pair_state(scene: Scene, x, u=None, w=None):
     nl = VerletList(n, scene.pair_capacity)
     nl.rebuild(x, scene.Lx, scene.Ly, scene.list_cutoff)
     cap = nl.nbr.shape[0]
+    flow = scene.flow
+    particles = ig.Particles(
+        x=x,
+        u=u,
+        w=w,
+        uf=np.zeros((n, 2)),
+        F=np.zeros((n, 2)),
+        T=np.zeros(n),
+        x_ref=x.copy(),
+        flow_scratch=flow.scratch(n),
+    )
+    lists = ig.PairLists(
+        nl.start,
+        nl.nbr,
+        nl.shift,
+        nl.spring,
+        nl.kn,
+        np.zeros(cap, np.int64),
+        np.zeros(cap, np.int64),
+        np.zeros((cap, 2)),
+        np.zeros(cap),
+    )
     return {
         "x": x,
         "u": u,
         "w": w,
-        "F": np.zeros((n, 2)),
-        "T": np.zeros(n),
+        "F": particles.F,
+        "T": particles.T,
         "nl": nl,
-        "lub": (
-            np.zeros(cap, np.int64),
-            np.zeros(cap, np.int64),
-            np.zeros((cap, 2)),
-            np.zeros(cap),
-        ),
-        "prm": ig.parameter_array(scene),
-        "flags": (
-            scene.contact,
-            scene.contact and scene.friction,
-            scene.lubrication,
-            scene.uses_cohesion,
-        ),
+        "particles": particles,
+        "lists": lists,
+        "pair": pair_model(scene),
+        "flow": flow,
         "info": np.zeros(ig.N_INFO, np.int64),
         "stats": np.zeros(1),
     }
 
 
 def eval_pair_forces(st) -> int:
-    nl = st["nl"]
-    return ig.pair_forces(
-        st["x"],
-        st["u"],
-        st["w"],
-        st["F"],
-        st["T"],
-        nl.start,
-        nl.nbr,
-        nl.shift,
-        nl.spring,
-        nl.kn,
-        *st["lub"],
-        st["prm"],
-        *st["flags"],
-        st["info"],
-        st["stats"],
+    """The kernel's evaluation of F, T (and the fluid velocity) for the state."""
+    return ig.evaluate(
+        st["particles"], st["lists"], st["pair"], st["flow"], st["info"], st["stats"]
     )
 
 

@@ -69,7 +69,7 @@ def test_tangential_lubrication_matches_formula(variant, zeta_over_D):
     assert st["T"][0] == pytest.approx(R * expected, rel=1e-12)
     assert st["T"][1] == pytest.approx(R * expected, rel=1e-12)
     # the pair is in the lubrication list with factor 1 - exp(-dt/2 * D / (4 St zeta))
-    assert st["lub"][3][0] == pytest.approx(
+    assert st["lists"].lub_fac[0] == pytest.approx(
         1 - math.exp(-scene.time_step / 2 * D / (4 * St * zeta)), rel=1e-12
     )
 
