@@ -65,14 +65,95 @@ def test_scene_json_round_trip():
     assert Scene.model_validate(json.loads(s.model_dump_json())) == s
 
 
-def test_binary_scene_records_every_force_and_net_is_their_sum():
-    r = simulate(Scene(kind="binary", Co=5e-4, t_end=2.0))
+def _binary(Co: float, W: float) -> tuple[Scene, object]:
+    # frames every 2 steps for the finite differences below
+    scene = Scene(kind="binary", Co=Co, W=W, t_end=1.5, output_interval=8e-4)
+    return scene, simulate(scene)
+
+
+def _independent_forces(scene: Scene, r) -> dict[str, np.ndarray]:
+    """Drag, gravity, lubrication and cohesion on particle 0 from the recorded
+    state, by the formulas of docs/model.md §3 and §5 written out here in
+    NumPy (numpy's sin and cos, not the engine's flow or force code)."""
+    m, D, St, R = scene.mass, scene.D, scene.St, scene.D / 2
+    x, u, w = r.positions, r.velocities, r.omega
+    uf = np.stack(
+        (
+            np.sin(np.pi * x[:, 0, 0]) * np.cos(np.pi * x[:, 0, 1]) / np.pi,
+            -np.cos(np.pi * x[:, 0, 0]) * np.sin(np.pi * x[:, 0, 1]) / np.pi,
+        ),
+        -1,
+    )
+    rij = x[:, 1] - x[:, 0]
+    rij -= 2.0 * np.round(rij / 2.0)  # minimum image in the 2 x 2 box
+    d = np.hypot(rij[:, 0], rij[:, 1])
+    n = rij / d[:, None]
+    t = np.stack((-n[:, 1], n[:, 0]), -1)
+    zeta = d - D
+    g = u[:, 0] - u[:, 1]
+    gn, gt = np.sum(g * n, 1), np.sum(g * t, 1)
+    wt = R * (w[:, 0] + w[:, 1])
+    lub = (zeta > scene.zeta_min) & (zeta <= 0.1 * D)
+    log4 = np.log(4 * np.where(lub, zeta, D) / D)
+    f_ln = np.where(lub, -m * D * gn / (8 * St * zeta), 0.0)
+    f_lt = np.where(
+        lub, m / (2 * St) * ((0.53 * log4 - 0.9588) * gt + (0.13 * log4 - 0.2526) * wt), 0
+    )
+    s = zeta / (D / 20)
+    f_coh = np.where((zeta > scene.zeta_min) & (s <= 1), 4 * scene.Co * s * (1 - s), 0.0)
+    return {
+        "drag": -(m / St) * (u[:, 0] - uf),
+        "gravity": np.broadcast_to([0.0, -m * scene.W / St], uf.shape),
+        "lubrication": f_ln[:, None] * n + f_lt[:, None] * t,
+        "cohesion": f_coh[:, None] * n,
+    }
+
+
+def test_binary_scene_forces_equal_an_independent_computation():
+    """Breakage (Co = 1e-4, no contact): every recorded component on the
+    left particle equals the formulas evaluated independently on the recorded
+    state, and the pair does pass through the lubrication and cohesion ranges."""
+    scene, r = _binary(1e-4, W=0.3)  # W > 0: gravity is exercised
     assert set(r.forces) == set(FORCE_COMPONENTS)
-    total = sum(r.forces[c] for c in FORCE_COMPONENTS if c != "net")
-    assert np.allclose(r.forces["net"], total, rtol=0, atol=1e-15)
+    ref = _independent_forces(scene, r)
+    for name, f in ref.items():
+        scale = np.abs(f).max()
+        assert scale > 0, name  # the component is exercised
+        assert np.allclose(r.forces[name], f, rtol=1e-9, atol=1e-9 * scale), name
+    assert np.all(r.forces["contact"] == 0)
     # at t = 0 the gap is lambda/2: cohesion is at its maximum Co, pointing +x
-    assert r.forces["cohesion"][0] == pytest.approx([5e-4, 0.0], abs=1e-12)
+    assert r.forces["cohesion"][0] == pytest.approx([1e-4, 0.0], abs=1e-12)
     assert r.gap[0] == pytest.approx(0.1 / 40, rel=1e-9)
+
+
+@pytest.mark.parametrize("Co, W", [(1e-4, 0.3), (5e-3, 0.0)])
+def test_binary_scene_net_force_is_mass_times_acceleration(Co, W):
+    """Newton's second law on the recorded trajectory: the recorded net force
+    equals m du/dt of the left particle from central differences of its
+    recorded velocity (frames 2 steps apart), so a term the diagnostics miss,
+    count twice or compute differently from the integrator shows. Co = 5e-3
+    aggregates: the pair sits in contact, where the contact force balances
+    cohesion and the strain's drag; Co = 1e-4 breaks up. Frames next to a
+    jump of the force (the gap crossing zeta_min or the lubrication range)
+    are left out; the Hertz collision at first contact, resolved in 10 steps,
+    is rougher for the differences than the rest."""
+    scene, r = _binary(Co, W)
+    h = r.t[1] - r.t[0]
+    acc = scene.mass * (r.velocities[2:, 0] - r.velocities[:-2, 0]) / (2 * h)
+    net = r.forces["net"][1:-1]
+    scale = np.max([np.abs(r.forces[c][1:-1]).max(1) for c in FORCE_COMPONENTS], 0)
+    region = np.digitize(r.gap, [scene.zeta_min, scene.lub_range], right=True)
+    smooth = (region[:-2] == region[1:-1]) & (region[1:-1] == region[2:])
+    assert smooth.sum() > 0.9 * len(smooth)
+    err = np.abs(acc - net).max(1)[smooth] / scale[smooth]
+    in_contact = np.abs(r.forces["contact"][:, 0]) > 0
+    if Co > 1e-3:
+        assert in_contact[-100:].all()  # settled in contact: the contact force matters
+        assert r.forces["contact"][-1, 0] < -0.1 * scale[-1]  # repulsive, and it matters
+        assert err.max() < 0.05 and np.median(err) < 1e-4
+    else:
+        assert not in_contact.any()
+        assert err.max() < 1e-3 and np.median(err) < 1e-5  # max: stiff lubrication at t = 0
 
 
 def test_binary_scene_breaks_or_aggregates_with_Co():
