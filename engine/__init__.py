@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 
+#: the package version, defined here only (pyproject.toml reads it)
 __version__ = "0.1.0"
 
 _EXPORTS = {

@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from scipy import optimize, stats
@@ -421,7 +421,7 @@ def unsettled_warning(fit: NfFit, t_end: float | None = None) -> str:
     return text
 
 
-def _spread(values: Sequence[float]) -> dict:
+def _spread(values: Sequence[float | None]) -> dict:
     v = np.asarray([x for x in values if x is not None], dtype=float)
     if v.size == 0:
         return {"mean": None, "std": None, "sem": None, "min": None, "max": None, "n": 0}
@@ -461,7 +461,7 @@ def ensemble(summaries: Sequence[dict]) -> dict:
                     f"summaries[{i}].record.{key}={rec[key]} differs from summaries[0] "
                     f"({first[key]}): an ensemble is over seeds of one parameter set"
                 )
-    out = {
+    out: dict[str, Any] = {
         "n_runs": len(summaries),
         "seeds": [s.get("record", {}).get("seed") for s in summaries],
         "n_f_min": _spread([s["n_f_min"] for s in summaries]),
@@ -475,7 +475,7 @@ def ensemble(summaries: Sequence[dict]) -> dict:
     if all(ln is not None for ln in lognormals):
         out["lognormal_mu"] = _spread([ln["mu"] for ln in lognormals])
         out["lognormal_sigma"] = _spread([ln["sigma"] for ln in lognormals])
-    grids = [s.get("t") for s in summaries]
+    grids: list[Any] = [s.get("t") for s in summaries]
     if all(g is not None for g in grids) and all(len(g) == len(grids[0]) for g in grids):
         if all(np.allclose(g, grids[0]) for g in grids):
             curves = np.asarray([s["n_f"] for s in summaries], dtype=float)

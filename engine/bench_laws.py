@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from typing import Any
 
 import numpy as np
 
@@ -54,7 +55,7 @@ def run(args=None, as_json: bool = False, **kwargs) -> dict:
     """Run the benchmark; ``args`` an argparse Namespace, or keyword arguments."""
     from . import calibrate, laws  # lazily: `floclab --help` should not load scipy
 
-    opts = {"points": 1_000_000, "repeat": 3, "model": "paper", "seed": 0}
+    opts: dict[str, Any] = {"points": 1_000_000, "repeat": 3, "model": "paper", "seed": 0}
     if args is not None:
         opts.update({k: getattr(args, k) for k in opts if hasattr(args, k)})
     opts.update({k: v for k, v in kwargs.items() if k in opts})
@@ -67,7 +68,7 @@ def run(args=None, as_json: bool = False, **kwargs) -> dict:
         t0 = time.perf_counter()
         out = laws.predict_physical_arrays(n_f=2.0, a1=500.0, a2=35.0, **inp)
         best = min(best, time.perf_counter() - t0)
-    report = {
+    report: dict[str, Any] = {
         "law": {
             "points": n,
             "wall_s": best,

@@ -32,7 +32,7 @@ import math
 from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -215,8 +215,20 @@ def _resolved(req: CalibrationRequest) -> dict:
     return {"t": t[keep], "D_um": D_um[keep], "t0": float(t0), "D0_um": float(D0_um), "inputs": inp}
 
 
-def _curve_factory(model: str, inp: dict, t0: float, D0_um: float) -> Callable:
-    """theta (coefficients) -> model D [um] at times t [s]."""
+class _ScaledCurve:
+    """The paper model's curve, with the scales of its bare law (``scales``)."""
+
+    def __init__(self, curve: Callable, scales: dict[str, Any]):
+        self._curve = curve
+        self.scales = scales
+
+    def __call__(self, theta, t):
+        return self._curve(theta, t)
+
+
+def _curve_factory(model: str, inp: dict, t0: float, D0_um: float) -> Any:
+    """theta (coefficients) -> model D [um] at times t [s] (for the paper
+    model a _ScaledCurve)."""
     if model in ("winterwerp", "kuprenas"):
         base = {
             k: inp[k] for k in ("G", "c", "D_p", "rho_p", "mu", "rho_f", "n_f", "F_y", "p", "q")
@@ -244,18 +256,18 @@ def _curve_factory(model: str, inp: dict, t0: float, D0_um: float) -> Callable:
     b1 = float(laws.b_coefficient(*args))
     n_int = (D0_um * 1e-6 / inp["D_p"]) ** inp["n_f"]
 
-    def curve(theta, t):
+    def paper_curve(theta, t):
         nmax = float(laws.n_max(*args, a1=theta[0]))  # floored at 1 after scaling
         nb = laws.nbar((np.asarray(t) - t0) / dim["T"], nmax, theta[1] * b1, n_int)
         return laws.floc_diameter(nb, inp["D_p"] * 1e6, inp["n_f"])
 
-    curve.scales = {
+    scales = {
         "N_max_at_a1_1": nmax1,
         "b_at_a2_1": b1,
         "T_s": dim["T"],
         "dimensionless": {k: float(dim[k]) for k in ("St", "Co", "D", "phi", "rho_s", "W")},
     }
-    return curve
+    return _ScaledCurve(paper_curve, scales)
 
 
 def _late_mask(t, t0, fraction):
