@@ -10,6 +10,10 @@ friction, lubrication, cohesion, drag, gravity where W > 0):
 * N = 10 000, D = 0.01, t = 0.4;
 * one complete paper run: N = 50, D = 0.1, St = 0.1, Co = 5e-4, t_end = 200.
 
+``--isolation POINTS`` measures instead how much of the campaign's work is
+spent on particles with no partner in contact or lubrication range (the
+case for stepping such particles more coarsely).
+
 The shorter runs start from the random initial state, where flocs have not
 formed yet: pair work grows as flocs form, so the complete paper run is the
 honest figure for N = 50.
@@ -23,6 +27,8 @@ import os
 import platform
 import statistics
 import time
+
+import numpy as np
 
 CASES = {
     "N=50 (D=0.1)": dict(N=50, D=0.1, St=0.1, Co=5e-4, t_end=40.0),
@@ -111,6 +117,53 @@ def run(repeat: int = 3, quick: bool = False, cold_compile: bool = True) -> dict
     return out
 
 
+def isolated_share(result) -> float:
+    """Share of sampled particle-frames in which a particle has no partner in
+    contact or lubrication range (surface gap <= h, the longest pair range):
+    such a particle feels only drag, gravity and the flow. Frames sample the
+    steps uniformly, so this estimates the share of particle-steps."""
+    from scipy.spatial import cKDTree
+
+    scene = result.scene
+    box = np.array([scene.Lx, scene.Ly])
+    reach = scene.D + scene.lub_range
+    isolated = 0
+    for x in result.positions:
+        pairs = cKDTree(np.mod(x, box), boxsize=box).query_pairs(reach, output_type="ndarray")
+        busy = np.zeros(len(x), bool)
+        busy[pairs.ravel()] = True
+        isolated += int((~busy).sum())
+    return isolated / result.positions[:, :, 0].size
+
+
+def isolation_study(n_points: int = 20, seed: int = 0, t_end: float = 200.0) -> dict:
+    """isolated_share over a Latin hypercube of Table 1 (the campaign's design),
+    weighted by each run's particle-steps; one seed a point."""
+    from .runner import simulate
+    from .sweep import SweepRequest, expand
+
+    scenes = expand(
+        SweepRequest(base={"t_end": t_end}, lhs={"n": n_points, "seed": seed}, seeds=[0])
+    )
+    rows = []
+    for scene in scenes:
+        r = simulate(scene)
+        rows.append(
+            {
+                "scene": scene.model_dump(exclude_none=True),
+                "particle_steps": scene.n_particles * r.stats["steps"],
+                "isolated_share": isolated_share(r),
+            }
+        )
+    work = sum(row["particle_steps"] for row in rows)
+    return {
+        "runs": rows,
+        "weighted_isolated_share": sum(r["isolated_share"] * r["particle_steps"] for r in rows)
+        / work,
+        "median_isolated_share": statistics.median(r["isolated_share"] for r in rows),
+    }
+
+
 def format_table(res: dict) -> str:
     cold = res.get("cold_compile_seconds")
     lines = [
@@ -141,9 +194,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-cold", action="store_true", help="skip timing a from-scratch compilation (~10-20 s)"
     )
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    parser.add_argument(
+        "--isolation",
+        type=int,
+        metavar="POINTS",
+        help="instead: share of particle-steps without a partner in pair range, over this "
+        "many Latin-hypercube points of Table 1 (t_end = 200, one seed each)",
+    )
+
+
+def format_isolation(res: dict) -> str:
+    lines = [
+        f"{'D':>6s} {'phi':>7s} {'St':>7s} {'Co':>8s} {'particle-steps':>15s} {'isolated':>9s}"
+    ]
+    for r in res["runs"]:
+        s = r["scene"]
+        lines.append(
+            f"{s['D']:6.3f} {s.get('phi', 0.0):7.4f} {s['St']:7.3g} {s['Co']:8.2e} "
+            f"{r['particle_steps']:15.3g} {r['isolated_share']:9.3f}"
+        )
+    lines.append(
+        f"isolated share: {res['weighted_isolated_share']:.3f} weighted by particle-steps, "
+        f"median over runs {res['median_isolated_share']:.3f}"
+    )
+    return "\n".join(lines)
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.isolation:
+        iso = isolation_study(n_points=args.isolation)
+        print(json.dumps(iso, indent=2) if args.json else format_isolation(iso))
+        return 0
     res = run(repeat=args.repeat, quick=args.quick, cold_compile=not args.no_cold)
     print(json.dumps(res, indent=2) if args.json else format_table(res))
     return 0

@@ -1,0 +1,23 @@
+"""The isolation measure of `floclab bench engine --isolation`."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from floclab.engine import Scene
+from floclab.engine.bench import isolated_share
+
+
+def test_isolated_share_counts_particles_without_a_partner_in_range():
+    scene = Scene(N=3, D=0.1)
+    h = scene.lub_range
+    # frame 0: particles 0 and 1 at gap h/2 (across the periodic edge), 2 far away;
+    # frame 1: gap just beyond h, so all three are isolated
+    frames = np.array(
+        [
+            [[0.02, 1.0], [2.02 - (0.1 + h / 2), 1.0], [1.0, 1.0]],
+            [[0.02, 1.0], [2.02 - (0.1 + 1.01 * h), 1.0], [1.0, 1.0]],
+        ]
+    )
+    result = SimpleNamespace(scene=scene, positions=frames)
+    assert isolated_share(result) == pytest.approx((1 + 3) / 6)
