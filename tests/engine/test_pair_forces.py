@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from floclab.engine import Scene
+from floclab.engine import integrate as ig
 from floclab.engine.runner import InitialState, simulate
 from floclab.engine.scene import K2_SLOPES
 
@@ -137,3 +138,32 @@ def test_pair_torques_equal_and_angular_momentum_defect(zeta_over_D):
     zeta = np.hypot(*(x[1] - x[0])) - scene.D
     ang = T.sum() + np.sum(x[:, 0] * F[:, 1] - x[:, 1] * F[:, 0])
     assert ang == pytest.approx(-zeta * ft, rel=1e-6, abs=1e-15)
+
+
+@pytest.mark.parametrize("friction", [False, True])
+def test_diagnostics_and_integrator_share_the_pair_interaction(friction):
+    """runner.force_components (the binary scene's recorded forces) and the
+    integrator's pair forces come from the one forces.pair_interaction: on a
+    dense random state (contacts, cohesion) the recorded contact + cohesion on
+    every particle equals the force the integrator applies, to round-off.
+    Lubrication is off (the integrator applies its normal part implicitly);
+    with friction the springs are the ones the integrator has just advanced,
+    so only contacts below the Coulomb limit match exactly, and they are
+    compared with a looser tolerance."""
+    from floclab.engine.result import FORCE_COMPONENTS
+    from floclab.engine.runner import force_components
+
+    scene = Scene(N=60, D=D, Co=5e-3, St=0.05, lubrication=False, friction=friction)
+    rng = np.random.default_rng(5)
+    g = np.stack(np.meshgrid(np.arange(10), np.arange(6)), -1).reshape(-1, 2)
+    x = 0.2 + g * (D * 0.999) + rng.normal(0, 0.0005, g.shape)
+    st = pair_state(scene, x, rng.normal(0, 0.02, x.shape), rng.normal(0, 0.2, len(x)))
+    eval_pair_forces(st)
+    assert (st["nl"].kn > 0).sum() > 20  # many contacts
+    out = np.zeros((len(FORCE_COMPONENTS), 2))
+    c, h = FORCE_COMPONENTS.index("contact"), FORCE_COMPONENTS.index("cohesion")
+    scale = np.abs(st["F"]).max()
+    for i in range(len(x)):
+        force_components(i, st["particles"], st["lists"], ig.step_params(scene), st["pair"], out)
+        tol = 1e-9 if friction else 1e-13
+        assert np.allclose(out[c] + out[h], st["F"][i], rtol=0, atol=tol * scale), i
