@@ -87,6 +87,19 @@ def force_components(i, state, lists, step, pair, out):
         out[5, 1] += out[c, 1]
 
 
+def _compiled(dispatcher, args: tuple) -> Callable | None:
+    """The compiled specialization of a numba dispatcher for these arguments.
+
+    Calling it skips numba's per-call typing of the arguments, which for the
+    record arguments (NamedTuples of arrays and floats) costs ~20 us a call,
+    as much as a few hundred steps of a small scene. None if not found (the
+    dispatcher is then called as usual).
+    """
+    sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+    cres = dispatcher.overloads.get(sig)
+    return None if cres is None else cres.entry_point
+
+
 class _State:
     """All arrays of a run, owned in one place and passed to the kernel."""
 
@@ -127,6 +140,9 @@ class _State:
         )
         self.step = ig.step_params(scene)
         self.pair = pair_model(scene)
+        # the kernels' compiled specializations, found at their first call
+        self._advance: Callable | None = None
+        self._forces: Callable | None = None
         self.info = np.zeros(ig.N_INFO, np.int64)
         self.info[ig.I_N_PAIRS] = self.nl.n_pairs
         self.stats = np.zeros(1)
@@ -153,16 +169,12 @@ class _State:
         return self.particles.w
 
     def advance(self, n_steps: int) -> int:
-        ig.advance(
-            n_steps,
-            self.particles,
-            self.lists,
-            self.step,
-            self.pair,
-            self.flow,
-            self.info,
-            self.stats,
-        )
+        args = (n_steps, self.particles, self.lists, self.step, self.pair, self.flow)
+        if self._advance is not None:
+            self._advance(*args, self.info, self.stats)
+        else:
+            ig.advance(*args, self.info, self.stats)
+            self._advance = _compiled(ig.advance, (*args, self.info, self.stats)) or ig.advance
         return int(self.info[ig.I_STEPS])
 
     def labels(self) -> tuple[np.ndarray, int]:
@@ -177,7 +189,12 @@ class _State:
 
     def forces_on(self, i: int) -> np.ndarray:
         out = np.zeros((len(FORCE_COMPONENTS), 2))
-        force_components(i, self.particles, self.lists, self.step, self.pair, out)
+        args = (i, self.particles, self.lists, self.step, self.pair, out)
+        if self._forces is not None:
+            self._forces(*args)
+        else:
+            force_components(*args)
+            self._forces = _compiled(force_components, args) or force_components
         return out
 
     def gap(self) -> float:

@@ -66,8 +66,9 @@ def test_scene_json_round_trip():
 
 
 def _binary(Co: float, W: float) -> tuple[Scene, object]:
-    # frames every 2 steps for the finite differences below
-    scene = Scene(kind="binary", Co=Co, W=W, t_end=1.5, output_interval=8e-4)
+    # dt = 4e-4 pinned (the tolerances below are for it), frames every 2 steps
+    # for the finite differences
+    scene = Scene(kind="binary", Co=Co, W=W, t_end=1.5, T_c=4e-3, substeps=10, output_interval=8e-4)
     return scene, simulate(scene)
 
 
