@@ -142,17 +142,19 @@ class Scene(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     kind: Literal["ensemble", "binary"] = "ensemble"
-    D: float = Field(0.1, gt=0, description="primary particle diameter (in L)")
-    N: int | None = Field(None, ge=1, description="number of particles (or give phi)")
+    D: float = Field(0.1, ge=1e-4, description="primary particle diameter (in L)")
+    N: int | None = Field(None, ge=1, le=2**31 - 1, description="number of particles (or give phi)")
     phi: float | None = Field(None, gt=0, lt=1, description="pseudo volume fraction")
-    rho_s: float = Field(1.0, gt=0, description="particle/fluid density ratio")
-    W: float = Field(0.0, ge=0, description="settling velocity v_s/U0")
-    St: float = Field(0.1, gt=0, description="Stokes number")
-    Co: float = Field(5e-4, ge=0, description="cohesive number (max cohesive force)")
-    Lx: float = Field(2.0, gt=0, description="box length in x (multiple of 2)")
-    Ly: float = Field(2.0, gt=0, description="box length in y (multiple of 2)")
-    t_end: float = Field(200.0, gt=0, description="simulated time")
-    seed: int = Field(0, ge=0, description="seed of the random initial placement")
+    rho_s: float = Field(1.0, ge=1e-3, le=1e3, description="particle/fluid density ratio")
+    W: float = Field(0.0, ge=0, le=1e3, description="settling velocity v_s/U0")
+    St: float = Field(0.1, ge=1e-6, le=1e6, description="Stokes number")
+    Co: float = Field(5e-4, ge=0, le=1e3, description="cohesive number (max cohesive force)")
+    Lx: float = Field(2.0, gt=0, le=1000, description="box length in x (multiple of 2)")
+    Ly: float = Field(2.0, gt=0, le=1000, description="box length in y (multiple of 2)")
+    t_end: float = Field(200.0, gt=0, le=1e7, description="simulated time")
+    seed: int = Field(
+        0, ge=0, le=2**63 - 1, description="seed of the random initial placement (int64)"
+    )
 
     # model switches
     contact: bool = True
@@ -165,20 +167,23 @@ class Scene(BaseModel):
 
     # numerics
     T_c: float | None = Field(
-        None, gt=0, description="contact duration (default: default_numerics, docs/numerics.md)"
+        None,
+        ge=1e-9,
+        le=100,
+        description="contact duration (default: default_numerics, docs/numerics.md)",
     )
     substeps: int | None = Field(
         None, ge=4, le=10_000, description="time steps per T_c (default: default_numerics)"
     )
-    dt: float | None = Field(None, gt=0, description="time step (default T_c/substeps)")
+    dt: float | None = Field(None, ge=1e-13, description="time step (default T_c/substeps)")
     output_interval: float | None = Field(
-        None, gt=0, description="sampling interval (default 0.5; 0.01 for binary)"
+        None, gt=0, le=1e7, description="sampling interval (default 0.5; 0.01 for binary)"
     )
     skin: float = Field(0.3, gt=0, le=5, description="Verlet skin in units of D")
     max_overlap: float = Field(
         0.05, gt=0, lt=0.5, description="failure bound on overlaps, in D (with contact on)"
     )
-    u_in_floor: float | None = Field(None, gt=0, description="floor of u_in")
+    u_in_floor: float | None = Field(None, ge=1e-6, le=1e3, description="floor of u_in")
 
     @field_validator("*", mode="before")
     @classmethod

@@ -4,6 +4,11 @@ Why the engine is configured the way it is:
 
 * **WAL journal** so that readers (the API polling job status) never block
   the writer (a worker renewing its lease) and vice versa.
+* **synchronous=FULL** by default (``FLOCLAB_SQLITE_SYNCHRONOUS``): WAL
+  with NORMAL is consistent after a crash but may lose the last commits on
+  power loss, i.e. a job the API answered 201 for; FULL syncs the WAL at
+  each commit, which costs little next to a simulation (measured in
+  docs/service-internals.md).
 * **busy_timeout** so that two writers wait for each other instead of failing
   at once with "database is locked".
 * **BEGIN IMMEDIATE for writes.** pysqlite, left alone, starts a deferred
@@ -55,6 +60,12 @@ STATUSES = (ACCEPTED, RUNNING, SUCCESSFUL, FAILED, DISMISSED)
 TERMINAL = (SUCCESSFUL, FAILED, DISMISSED)
 
 BUSY_TIMEOUT_MS = 30_000
+
+#: SQLite ``PRAGMA synchronous`` levels (FLOCLAB_SQLITE_SYNCHRONOUS, see Settings)
+SYNCHRONOUS_LEVELS = ("OFF", "NORMAL", "FULL", "EXTRA")
+#: FULL: a committed transaction survives a power cut (NORMAL in WAL mode can
+#: lose the last commits; it stays consistent). Measured cost: docs/service-internals.md.
+DEFAULT_SYNCHRONOUS = "FULL"
 
 
 def utcnow() -> dt.datetime:
@@ -188,8 +199,11 @@ def _is_sqlite(url) -> bool:
     return make_url(str(url)).get_backend_name() == "sqlite"
 
 
-def make_engine(url: str, *, busy_timeout_ms: int = BUSY_TIMEOUT_MS) -> Engine:
-    """An engine for ``url``; for SQLite: WAL, busy timeout, explicit BEGIN.
+def make_engine(
+    url: str, *, busy_timeout_ms: int = BUSY_TIMEOUT_MS, synchronous: str = DEFAULT_SYNCHRONOUS
+) -> Engine:
+    """An engine for ``url``; for SQLite: WAL, busy timeout, explicit BEGIN,
+    ``PRAGMA synchronous=<synchronous>`` (one of :data:`SYNCHRONOUS_LEVELS`).
 
     The folder of a SQLite file is created if needed. Use :func:`writer` on
     the result to get the BEGIN IMMEDIATE flavour for write transactions.
@@ -197,6 +211,9 @@ def make_engine(url: str, *, busy_timeout_ms: int = BUSY_TIMEOUT_MS) -> Engine:
     url = str(url)
     if not _is_sqlite(url):
         return create_engine(url, pool_pre_ping=True)
+    level = str(synchronous).upper()
+    if level not in SYNCHRONOUS_LEVELS:
+        raise ValueError(f"synchronous={synchronous!r}: one of {', '.join(SYNCHRONOUS_LEVELS)}")
 
     database = make_url(url).database
     if database and database != ":memory:":
@@ -211,7 +228,7 @@ def make_engine(url: str, *, busy_timeout_ms: int = BUSY_TIMEOUT_MS) -> Engine:
         cursor.execute("PRAGMA journal_mode=WAL")
         cursor.execute(f"PRAGMA busy_timeout={int(busy_timeout_ms)}")
         cursor.execute("PRAGMA foreign_keys=ON")
-        cursor.execute("PRAGMA synchronous=NORMAL")
+        cursor.execute(f"PRAGMA synchronous={level}")
         cursor.close()
 
     @event.listens_for(engine, "begin")

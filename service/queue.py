@@ -406,11 +406,12 @@ class JobStore:
         *,
         lease_seconds: float = 30.0,
         max_attempts: int = 3,
+        synchronous: str = db.DEFAULT_SYNCHRONOUS,
     ):
         if isinstance(engine_or_url, Engine):
             self.engine = engine_or_url
         else:
-            self.engine = db.make_engine(str(engine_or_url))
+            self.engine = db.make_engine(str(engine_or_url), synchronous=synchronous)
         self._writer = db.writer(self.engine)
         # The threads of one process queue for the write lock here, asleep,
         # rather than in SQLite's busy handler, which polls with sleeps of up
@@ -434,6 +435,7 @@ class JobStore:
             settings.database_url,
             lease_seconds=settings.lease_seconds,
             max_attempts=settings.max_attempts,
+            synchronous=settings.sqlite_synchronous,
         )
 
     def close(self) -> None:

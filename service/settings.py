@@ -76,6 +76,17 @@ class Settings(BaseSettings):
         description="modules imported by the API and every worker to register extra processes",
     )
 
+    sqlite_synchronous: Literal["OFF", "NORMAL", "FULL", "EXTRA"] = Field(
+        "FULL",
+        description="SQLite PRAGMA synchronous: FULL keeps every answered commit across a "
+        "power cut; NORMAL (WAL) may lose the last ones, stays consistent",
+    )
+    reconcile_seconds: float = Field(
+        3600.0,
+        ge=0,
+        description="period of the files/rows reconcile (it also runs at start); 0: at start only",
+    )
+
     api_token: str | None = Field(None, description="bearer token guarding writes; None = open")
 
     @model_validator(mode="after")

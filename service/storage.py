@@ -21,6 +21,7 @@ container) without rewriting the database.
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -94,3 +95,114 @@ def _check_id(job_id: str) -> None:
     # Job ids are uuids; refuse anything that could escape the data folder.
     if not job_id or "/" in job_id or "\\" in job_id or job_id.startswith("."):
         raise ValueError(f"invalid job id {job_id!r}")
+
+
+# ------------------------------------------------------------- reconcile
+#: a temporary file of a running job is left alone unless untouched this long (s)
+STALE_TEMP_SECONDS = 3600.0
+
+
+@dataclasses.dataclass
+class ReconcileReport:
+    """What one :func:`reconcile` pass found and fixed (logged, shown by /health)."""
+
+    ran_at: str
+    temp_files_removed: list[str] = dataclasses.field(default_factory=list)
+    orphan_files_removed: list[str] = dataclasses.field(default_factory=list)
+    rows_without_files: list[str] = dataclasses.field(default_factory=list)
+
+    @property
+    def changed(self) -> bool:
+        return bool(self.temp_files_removed or self.orphan_files_removed or self.rows_without_files)
+
+
+def _job_of(name: str, suffix: str) -> str | None:
+    """The job id in a trajectory name (``<job><suffix>``) or its temporary
+    (``.<job><suffix>.<hex>.tmp``, see engine.h5md.write_result); else None."""
+    if name.startswith(".") and name.endswith(".tmp"):
+        name = name[1:].rsplit(".", 2)[0]
+    return name.removesuffix(suffix) if name.endswith(suffix) else None
+
+
+def reconcile(data_dir: str | Path, store, *, now: float | None = None) -> ReconcileReport:
+    """Make the data folder and the job rows agree; returns what was fixed.
+
+    * temporary trajectory files (``.*.tmp``) whose job is not running are
+      removed: their writer died (a running job's temporary is a write in
+      progress, left alone unless untouched for :data:`STALE_TEMP_SECONDS`);
+    * trajectories and plot folders without a job, or of a job that is
+      dismissed or failed, are removed (a worker may finish writing just as
+      its job is dismissed);
+    * successful simulate jobs whose trajectory is missing are marked: their
+      ``trajectory`` output becomes null and their message says so (the
+      summary in the row stays valid; GET .../trajectory answers 404).
+
+    Trajectories of accepted or running jobs stay: a re-run replaces them.
+    """
+    import datetime as dt
+    import time
+
+    root = Path(data_dir).resolve()
+    now = time.time() if now is None else now
+    report = ReconcileReport(ran_at=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"))
+    suffix = Path(trajectory_relpath("x")).suffix
+    status_of: dict[str, str | None] = {}
+
+    def status(job_id: str) -> str | None:
+        if job_id not in status_of:
+            record = store.get(job_id)
+            status_of[job_id] = record.status if record is not None else None
+        return status_of[job_id]
+
+    folder = root / TRAJECTORIES
+    for path in sorted(folder.iterdir()) if folder.is_dir() else ():
+        job_id = _job_of(path.name, suffix)
+        if job_id is None or not path.is_file():
+            continue
+        state = status(job_id)
+        if path.name.endswith(".tmp"):
+            stale = now - path.stat().st_mtime > STALE_TEMP_SECONDS
+            if state != "running" or stale:
+                path.unlink(missing_ok=True)
+                report.temp_files_removed.append(f"{TRAJECTORIES}/{path.name}")
+        elif state in (None, "dismissed", "failed"):
+            path.unlink(missing_ok=True)
+            report.orphan_files_removed.append(f"{TRAJECTORIES}/{path.name}")
+    plots = root / PLOTS
+    for path in sorted(plots.iterdir()) if plots.is_dir() else ():
+        if path.is_dir() and status(path.name) in (None, "dismissed", "failed"):
+            shutil.rmtree(path, ignore_errors=True)
+            report.orphan_files_removed.append(f"{PLOTS}/{path.name}")
+
+    for job_id in _rows_without_trajectory(store, root):
+        report.rows_without_files.append(job_id)
+    return report
+
+
+def _rows_without_trajectory(store, root: Path) -> list[str]:
+    """Mark the successful simulate jobs whose stored trajectory file is gone."""
+    from sqlalchemy import select, update
+
+    from . import db
+
+    stored = db.Job.outputs["trajectory"].as_string()
+    query = select(db.Job.id, stored).where(
+        db.Job.process == "simulate", db.Job.status == db.SUCCESSFUL, stored.is_not(None)
+    )
+    with store.engine.connect() as conn:
+        missing = [
+            (job_id, rel) for job_id, rel in conn.execute(query) if not (root / rel).is_file()
+        ]
+    with db.writer(store.engine).begin() as conn:
+        for job_id, _ in missing:
+            outputs = conn.execute(select(db.Job.outputs).where(db.Job.id == job_id)).scalar_one()
+            conn.execute(
+                update(db.Job)
+                .where(db.Job.id == job_id)
+                .values(
+                    outputs={**(outputs or {}), "trajectory": None},
+                    message="finished; the trajectory file is missing from the data folder",
+                    updated=db.utcnow(),
+                )
+            )
+    return [job_id for job_id, _ in missing]

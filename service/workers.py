@@ -29,6 +29,7 @@ by /health and the tests) without asking the workers.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import logging
@@ -40,7 +41,7 @@ import time
 import traceback
 import uuid
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 from .db import RUNNING
 from .settings import Settings
@@ -191,7 +192,9 @@ def json_safe(value):
     return clean(json.loads(json.dumps(value, default=default)))
 
 
-def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -> None:
+def _worker_main(
+    settings_dict: dict, worker_id: str, current, wake, shutdown, claim_lock=None
+) -> None:
     """Entry point of a worker process (spawned; everything it needs is passed in)."""
     # Ctrl-C in a terminal reaches the whole process group: let the parent
     # decide; SIGTERM asks for a clean stop.
@@ -204,11 +207,7 @@ def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -
 
     settings = Settings(**settings_dict)
     load_plugins(settings.plugins)
-    store = JobStore(
-        settings.database_url,
-        lease_seconds=settings.lease_seconds,
-        max_attempts=settings.max_attempts,
-    )
+    store = JobStore.from_settings(settings)
 
     class _Either:  # stop when the pool or a SIGTERM says so
         def is_set(self) -> bool:
@@ -219,7 +218,12 @@ def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -
     try:
         while not stopping.is_set():
             try:
-                job = store.claim(worker_id)
+                # A claim and its publication in ``current`` are one step for the
+                # supervisor, which kills only under this lock (see _check_owned).
+                with claim_lock if claim_lock is not None else contextlib.nullcontext():
+                    job = store.claim(worker_id)
+                    if job is not None:
+                        current.value = job.id.encode()
             except Exception:
                 log.exception("worker %s: claim failed", worker_id)
                 job = None
@@ -227,7 +231,6 @@ def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -
                 if wake.wait(settings.poll_seconds):
                     wake.clear()  # every waiting worker has been woken by now
                 continue
-            current.value = job.id.encode()
             try:
                 run_one(store, job, worker_id, settings, stopping)
             except Exception as exc:  # the store itself failed: keep the worker alive
@@ -267,6 +270,7 @@ class _Slot:
     worker_id: str = ""
     process: mp.process.BaseProcess | None = None
     current: object = None  # shared char array: the job being run
+    claim_lock: Any = None  # held by the worker while it claims (see _check_owned)
     unowned_since: float | None = None
     restarts: int = 0
     backoff: float = 0.0  # seconds to wait before the next restart
@@ -315,6 +319,7 @@ class WorkerPool:
     def _spawn(self, slot: _Slot) -> None:
         slot.worker_id = f"{os.uname().nodename}:{self.pool_id}:{slot.index}:{uuid.uuid4().hex[:6]}"
         slot.current = self._ctx.Array(ctypes.c_char, _JOB_ID_BYTES, lock=False)
+        slot.claim_lock = self._ctx.Lock()
         slot.unowned_since = None
         slot.started = time.monotonic()
         slot.process = self._ctx.Process(
@@ -325,6 +330,7 @@ class WorkerPool:
                 slot.current,
                 self._wake,
                 self._shutdown,
+                slot.claim_lock,
             ),
             name=f"floclab-worker-{slot.index}",
             daemon=True,
@@ -461,8 +467,20 @@ class WorkerPool:
         if slot.unowned_since is None:
             slot.unowned_since = now
             return
-        if now - slot.unowned_since >= self.settings.dismiss_grace_seconds:
-            assert slot.process is not None and slot.process.pid is not None  # it runs a job
+        if now - slot.unowned_since < self.settings.dismiss_grace_seconds:
+            return
+        # Kill only while the worker cannot claim: it may have stopped the job
+        # and taken the next one since ``current`` was read, and a kill then
+        # would cost that job an attempt. Under the lock, ``current`` is the
+        # job the worker runs now.
+        assert slot.process is not None and slot.process.pid is not None  # it runs a job
+        lock = slot.claim_lock
+        if lock is None or not lock.acquire(block=False):
+            return  # it is claiming its next job right now: look again next pass
+        try:
+            if _read(slot.current) != job_id:
+                slot.unowned_since = None  # it let go of the job by itself
+                return
             log.warning(
                 "worker %s still runs job %s (%s) after %.1f s; SIGKILL pid %s",
                 slot.worker_id,
@@ -473,8 +491,10 @@ class WorkerPool:
             )
             os.kill(slot.process.pid, signal.SIGKILL)
             slot.process.join(timeout=5)
-            slot.restarts += 1
-            self._spawn(slot)
+        finally:
+            lock.release()
+        slot.restarts += 1
+        self._spawn(slot)
 
 
 def _read(array) -> str:
