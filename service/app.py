@@ -13,13 +13,16 @@ become problem+json in one place, ``problems.py``.
 
 from __future__ import annotations
 
+import logging
+import threading
 from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI
 
-from . import __version__, db, problems
-from .api import jobs, landing, laws, processes
+from . import __version__, db, problems, storage
+from .api import jobs, landing, laws, openapi, processes
 from .api.body_limit import BodySizeLimit
+from .api.methods import HeadAndOptions
 from .auth import guard_writes
 from .executors import make_executor
 from .queue import JobStore
@@ -27,14 +30,20 @@ from .report import router as report_router
 from .settings import Settings, get_settings
 from .watch import JobWatcher
 
+log = logging.getLogger("floclab.service")
+
 
 @asynccontextmanager
 async def lifespan(app: FastAPI):
     settings: Settings = app.state.settings
+    reconciler = None
     if app.state.run_jobs:
         db.migrate(settings.database_url)
         store = JobStore.from_settings(settings)
         ensure_paper_law(store)
+        # the process that runs the jobs owns the data folder's files
+        reconciler = Reconciler(settings, store)
+        reconciler.run_once()  # before any worker starts: leftovers of the last run
         executor = make_executor(settings, store).start()
     else:
         from .webworkers import SupervisedExecutor
@@ -43,12 +52,63 @@ async def lifespan(app: FastAPI):
         executor = SupervisedExecutor(settings, store).start()
     watcher = JobWatcher(store)
     app.state.store, app.state.executor, app.state.watcher = store, executor, watcher
+    app.state.reconciler = reconciler
+    if reconciler is not None:
+        reconciler.start()
     try:
         yield
     finally:
+        if reconciler is not None:
+            reconciler.stop()
         watcher.close()
         executor.shutdown()
         store.close()
+
+
+class Reconciler:
+    """Runs :func:`storage.reconcile` at start and every ``reconcile_seconds``;
+    the last report is logged when it fixed something and shown by /health."""
+
+    def __init__(self, settings: Settings, store: JobStore):
+        self.settings, self.store = settings, store
+        self.last: storage.ReconcileReport | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def run_once(self) -> storage.ReconcileReport | None:
+        try:
+            report = storage.reconcile(self.settings.data_dir, self.store)
+        except Exception:  # a pass that fails is retried at the next period
+            log.exception("reconcile of %s failed", self.settings.data_dir)
+            return None
+        if report.changed:
+            log.warning(
+                "reconcile: removed %d temporary and %d orphan files; %d jobs lost their "
+                "trajectory (%s)",
+                len(report.temp_files_removed),
+                len(report.orphan_files_removed),
+                len(report.rows_without_files),
+                ", ".join(report.temp_files_removed + report.orphan_files_removed)[:2000],
+            )
+        self.last = report
+        return report
+
+    def start(self) -> None:
+        period = self.settings.reconcile_seconds
+        if period <= 0:
+            return
+
+        def loop() -> None:
+            while not self._stop.wait(period):
+                self.run_once()
+
+        self._thread = threading.Thread(target=loop, name="floclab-reconcile", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
 
 
 #: id of the paper's law in the store: the name ``predict`` knows it by
@@ -83,10 +143,13 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> Fa
     app.state.store = None
     app.state.executor = None
     app.state.watcher = None
+    app.state.reconciler = None
 
     problems.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
+    app.add_middleware(HeadAndOptions, router_app=app)
     for module in (landing, processes, jobs, laws):
         app.include_router(module.router)
     app.include_router(report_router)
+    openapi.install(app)
     return app

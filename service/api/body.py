@@ -100,26 +100,34 @@ def parse_json(raw: bytes) -> Any:
     return value
 
 
-def check_finite(value: Any, loc: tuple[str | int, ...] = ()) -> None:
-    """A 422 naming the first number that is not a finite float64 (``1e400``
-    parses as inf), so that no model sees an infinity it did not ask for."""
-    stack: list[tuple[Any, tuple[str | int, ...]]] = [(value, loc)]
+def non_finite(value: Any) -> tuple[str | int, ...] | None:
+    """The path of the first float in ``value`` that is inf or NaN, else None."""
+    stack: list[tuple[Any, tuple[str | int, ...]]] = [(value, ())]
     while stack:
         item, where = stack.pop()
         if isinstance(item, float) and not math.isfinite(item):
-            raise problems.invalid_input(
-                [
-                    {
-                        "loc": where,
-                        "msg": "must be a finite number (this one is beyond float64)",
-                        "type": "finite_number",
-                    }
-                ]
-            )
+            return where
         if isinstance(item, dict):
-            stack.extend((v, (*where, k)) for k, v in item.items())
-        elif isinstance(item, list):
-            stack.extend((v, (*where, i)) for i, v in enumerate(item))
+            stack.extend((v, (*where, k)) for k, v in reversed(item.items()))
+        elif isinstance(item, list | tuple):
+            stack.extend((v, (*where, i)) for i, v in reversed(list(enumerate(item))))
+    return None
+
+
+def check_finite(value: Any) -> None:
+    """A 422 naming the first number that is not a finite float64 (``1e400``
+    parses as inf), so that no model sees an infinity it did not ask for."""
+    where = non_finite(value)
+    if where is not None:
+        raise problems.invalid_input(
+            [
+                {
+                    "loc": where,
+                    "msg": "must be a finite number (this one is beyond float64)",
+                    "type": "finite_number",
+                }
+            ]
+        )
 
 
 def strict_json(value: Any) -> str:

@@ -18,6 +18,7 @@ from .models import (
     Health,
     LandingPage,
     Link,
+    StorageHealth,
     WorkersHealth,
     WorkerState,
 )
@@ -74,7 +75,7 @@ async def conformance() -> Conformance:
     summary="Service health",
     responses={503: {"model": Health, "description": "database or workers down"}},
 )
-def health(settings: SettingsDep, store: StoreDep, executor: ExecutorDep):
+def health(request: Request, settings: SettingsDep, store: StoreDep, executor: ExecutorDep):
     try:
         with store.engine.connect() as conn:
             conn.execute(text("SELECT 1"))
@@ -99,5 +100,19 @@ def health(settings: SettingsDep, store: StoreDep, executor: ExecutorDep):
             configured=settings.workers, alive=len(pids), pids=pids, processes=workers
         ),
         version=__version__,
+        storage=_storage(request),
     )
     return JSONResponse(body.model_dump(mode="json"), status_code=200 if healthy else 503)
+
+
+def _storage(request: Request) -> StorageHealth | None:
+    reconciler = getattr(request.app.state, "reconciler", None)
+    report = reconciler.last if reconciler is not None else None
+    if report is None:
+        return None
+    return StorageHealth(
+        ranAt=report.ran_at,
+        tempFilesRemoved=report.temp_files_removed,
+        orphanFilesRemoved=report.orphan_files_removed,
+        rowsWithoutFiles=report.rows_without_files,
+    )

@@ -23,14 +23,19 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from .. import problems
 
 
+#: the methods a route may declare (HEAD and OPTIONS are answered here)
+CANDIDATES = ("GET", "POST", "PUT", "PATCH", "DELETE")
+
+
 def allowed_methods(app, scope: Scope) -> set[str]:
-    """Methods of the routes whose path matches ``scope['path']``."""
-    methods: set[str] = set()
-    for route in getattr(app, "routes", []):
-        for method in getattr(route, "methods", None) or ():
-            match, _ = route.matches({**scope, "method": method})
-            if match is Match.FULL:
-                methods.add(method)
+    """Methods some route of ``app`` answers at ``scope['path']``: a route (or an
+    included router) matches FULL only for a method it has."""
+    methods = {
+        method
+        for method in CANDIDATES
+        for route in app.routes
+        if route.matches({**scope, "method": method})[0] is Match.FULL
+    }
     if "GET" in methods:
         methods.add("HEAD")
     return methods

@@ -153,11 +153,25 @@ class WorkersHealth(Document):
     processes: list[WorkerState] = []
 
 
+class StorageHealth(Document):
+    """The last reconcile of the data folder with the job rows (storage.reconcile)."""
+
+    ranAt: str = Field(description="when it ran (UTC, ISO 8601)")
+    tempFilesRemoved: list[str] = Field(description="temporary files of dead writers")
+    orphanFilesRemoved: list[str] = Field(
+        description="trajectories and plots without a job, or of a dismissed or failed one"
+    )
+    rowsWithoutFiles: list[str] = Field(
+        description="successful jobs whose trajectory was missing (marked: trajectory null)"
+    )
+
+
 class Health(Document):
     status: Literal["ok", "degraded"]
     db: Literal["ok", "error"]
     workers: WorkersHealth
     version: str
+    storage: StorageHealth | None = Field(None, description="the last files/rows reconcile")
 
 
 class LawSummary(Document):

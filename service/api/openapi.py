@@ -98,7 +98,11 @@ def _head_of(get: dict[str, Any]) -> dict[str, Any]:
 
 def _options_of(path_item: dict[str, Any], path: str) -> dict[str, Any]:
     parameters = next(
-        (op["parameters"] for op in path_item.values() if isinstance(op, dict) and "parameters" in op),
+        (
+            op["parameters"]
+            for op in path_item.values()
+            if isinstance(op, dict) and "parameters" in op
+        ),
         None,
     )
     path_params = [p for p in parameters or [] if p.get("in") == "path"]
@@ -119,6 +123,46 @@ def _options_of(path_item: dict[str, Any], path: str) -> dict[str, Any]:
     return options
 
 
+EXECUTION = "/processes/{process_id}/execution"
+
+
+def _execution_paths(schema: dict[str, Any]) -> None:
+    """Replace the templated execution path by one path per available process."""
+    from ..processes import PROCESSES
+    from .processes import execution_model
+
+    paths = schema.get("paths", {})
+    template = paths.pop(EXECUTION, None)
+    if template is None:
+        return
+    post = template["post"]
+    models = {}
+    for process in PROCESSES.values():
+        if not process.available:
+            continue
+        model = execution_model(process)
+        models[model.__name__] = model
+        operation = copy.deepcopy(post)
+        operation["operationId"] = f"execute_{process.id.replace('-', '_')}"
+        operation["summary"] = f"Execute {process.id}: {process.title}"
+        operation["description"] = process.description
+        operation["parameters"] = [
+            p for p in operation.get("parameters", []) if p.get("name") != "process_id"
+        ]
+        operation["requestBody"] = {
+            "required": True,
+            "content": {
+                "application/json": {"schema": {"$ref": f"#/components/schemas/{model.__name__}"}}
+            },
+        }
+        responses = operation["responses"]
+        responses.pop("404", None)  # the process exists
+        if not process.sync:
+            responses.pop("200", None)  # queued whatever Prefer says
+        paths[f"/processes/{process.id}/execution"] = {"post": operation}
+    add_models(schema, models)
+
+
 def build(app: FastAPI, extra_models: dict[str, Any]) -> dict[str, Any]:
     """The corrected document of ``app`` (see the module docstring)."""
     schema = get_openapi(
@@ -129,6 +173,7 @@ def build(app: FastAPI, extra_models: dict[str, Any]) -> dict[str, Any]:
         routes=app.routes,
     )
     add_models(schema, {"ProblemDocument": problems.ProblemDocument, **extra_models})
+    _execution_paths(schema)
     components = _schemas_of(schema)
     for unused in ("HTTPValidationError", "ValidationError"):
         components.pop(unused, None)

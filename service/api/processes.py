@@ -27,27 +27,37 @@ Results documents are keyed by the output ids each process declares
 them (others are a 422) and a synchronous answer then holds only those.
 An ``Idempotency-Key`` header makes a retry of the same request return the
 same job instead of a second one.
+
+The body is read and checked here, not by FastAPI: :mod:`.body` parses it
+(an unparseable body is a 400 problem) and the process's execute request
+(:func:`execution_model`: ``inputs`` typed by the process's model) validates
+it in pydantic's strict JSON mode, so ``"N": "50"`` or ``"N": true`` is a
+422 naming ``inputs.N``. Then the process's limits (413) and, for fit-law,
+its references (unknown job ids, 422) are checked: nothing is queued before
+all of that passed. The OpenAPI document (``api/openapi.py``) shows one
+execution path per process with that process's request schema.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Header, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
-from pydantic import ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 from pydantic_core import to_json
 
 from .. import html, problems
 from ..processes import PROCESSES, LimitError, Process, execute_inline
+from . import body
 from .deps import ProcessDep
 from .jobs import json_response, require_successful, status_info
 from .links import job_href, process_links
 from .models import (
-    ExecuteRequest,
     InputDescription,
     Link,
     ProcessDescription,
@@ -172,31 +182,67 @@ class Execution:
     outputs: list[str] | None
 
 
-async def validated_inputs(
-    process: ProcessDep, request: ExecuteRequest, http: Request
-) -> Execution:
-    """The request's inputs parsed by the process's model and checked against the limits.
+def execution_model(process: Process) -> type[BaseModel]:
+    """The execute request of one process (OGC's ``execute.yaml``, ``inputs``
+    typed by the process's input model); its name is the OpenAPI component's."""
+    return _execution_model(process.id, process.inputs_model)
 
-    422 names each bad field (``inputs.D: Input should be greater than 0``)
-    and each output id the process does not declare; a job over a configured
-    limit is refused (LimitError) before anything is stored. The inputs are
-    kept as given (JSON), which is what the job stores. CPU only (no I/O), so
-    it runs on the event loop, not in the thread pool.
+
+@functools.cache
+def _execution_model(process_id: str, inputs_model: type[BaseModel]) -> type[BaseModel]:
+    name = "".join(part.capitalize() for part in process_id.replace("_", "-").split("-"))
+    return create_model(
+        f"{name}Execution",
+        __config__=ConfigDict(extra="forbid"),
+        __doc__=f"Body of POST /processes/{process_id}/execution.",
+        inputs=(inputs_model, Field(description=f"the inputs of {process_id}")),
+        outputs=(
+            dict[str, Any] | None,
+            Field(
+                None,
+                description="output ids to return (keys; values are ignored): a synchronous "
+                "answer holds only these; an id the process does not declare is a 422. "
+                "Without it, all",
+            ),
+        ),
+        response=(
+            Literal["raw", "document"] | None,
+            Field(None, description="accepted; the answer is always a results document"),
+        ),
+        subscriber=(
+            dict[str, Any] | None,
+            Field(None, description="accepted and ignored (no callbacks)"),
+        ),
+    )
+
+
+def checked_inputs(process: Process, raw: bytes, settings, store) -> Execution:
+    """The inputs of an execute request body, parsed, validated and within the limits.
+
+    400 for a body that is not JSON (:func:`body.parse_json`); 422 naming each
+    bad field (``inputs.D: Input should be greater than or equal to 0.0001``,
+    ``inputs.N: Input should be a valid integer``) and each output id the
+    process does not declare; 413 for a job over a configured limit
+    (LimitError). The inputs are kept as given (JSON), which is what the job
+    stores.
     """
+    document = body.parse_json(raw)
+    body.check_finite(document)
+    try:
+        request = execution_model(process).model_validate_json(
+            body.strict_json(document), strict=True
+        )
+    except ValidationError as exc:
+        raise problems.invalid_input(list(exc.errors())) from None
     unknown = unknown_outputs(process, request.outputs)
     if unknown:
         raise problems.bad_inputs(
             f"outputs: {', '.join(unknown)} not among the outputs of {process.id} "
             f"({', '.join(process.outputs)})"
         )
+    inputs = request.inputs
     try:
-        inputs = process.validate(request.inputs)
-    except ValidationError as exc:
-        raise problems.invalid_input(
-            [{**e, "loc": ("inputs", *e["loc"])} for e in exc.errors()]
-        ) from None
-    try:
-        process.check_limits(inputs, http.app.state.settings)
+        process.check_limits(inputs, settings)
     except LimitError:
         raise  # a 413 (problems.MAPPING)
     except (ValueError, ArithmeticError) as exc:  # e.g. a sweep point whose scene is impossible
@@ -210,6 +256,27 @@ async def validated_inputs(
 
 def _preferences(prefer: str | None) -> set[str]:
     return {t.strip().lower() for t in (prefer or "").split(",") if t.strip()}
+
+
+#: bodies up to this size are checked on the event loop (CPU only, well under a
+#: millisecond); larger ones, and checks that read the store, go to the thread pool
+INLINE_CHECK_BYTES = 16_384
+
+
+async def validated_inputs(request: Request, process: ProcessDep) -> Execution:
+    """The checked inputs of the request (see :func:`checked_inputs`).
+
+    A process whose references are looked up in the store (fit-law, predict),
+    a sweep (its limits expand every scene) or a large body is checked in the
+    thread pool; anything else on the event loop (a thread hop would cost
+    more than the check).
+    """
+    state = request.app.state
+    raw = await request.body()
+    refs = getattr(process, "references", None)
+    if refs is None and process.id != "sweep" and len(raw) <= INLINE_CHECK_BYTES:
+        return checked_inputs(process, raw, state.settings, state.store)
+    return await run_in_threadpool(checked_inputs, process, raw, state.settings, state.store)
 
 
 def wants_async(prefer: str | None) -> bool:
@@ -245,9 +312,13 @@ def sync_refusal(process: Process, execution: Execution, settings: Any) -> str |
     responses={
         200: {
             "description": "results of a synchronous execution",
-            "content": {"application/json": {}},
+            "content": {"application/json": {"schema": {"type": "object"}}},
         },
         201: {"description": "job queued; Location points at it"},
+        400: {
+            "model": problems.ProblemDocument,
+            "description": "the body is not JSON (not UTF-8, too deep, a huge integer...)",
+        },
         **PROBLEMS,
         409: {
             "model": problems.ProblemDocument,
@@ -343,6 +414,20 @@ def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any
     """A synchronous execution: the process's outputs, or a 422 naming what is wrong."""
     try:
         # processes return JSON-safe dicts (see processes/base.py): no jsonable_encoder pass
-        return execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
+        outputs = execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
     except ValueError as exc:  # raised by the law for inputs it cannot evaluate
         raise problems.bad_inputs(str(exc)) from None
+    where = body.non_finite(outputs)
+    if where is not None:  # JSON has no inf/NaN: the law cannot be evaluated there
+        field = ".".join(str(part) for part in where)
+        raise problems.bad_inputs(
+            f"the outputs are not finite at these inputs ({field} = {_at(outputs, where)}); "
+            "the law does not extend this far"
+        )
+    return outputs
+
+
+def _at(value: Any, path: tuple) -> Any:
+    for part in path:
+        value = value[part]
+    return value

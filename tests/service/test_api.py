@@ -149,7 +149,7 @@ def test_processes_list_and_descriptions(client):
         assert described["inputSchema"]["type"] == "object"
         assert "async-execute" in described["jobControlOptions"]
     simulate = client.get("/processes/simulate").json()
-    assert simulate["inputs"]["D"]["schema"]["exclusiveMinimum"] == 0
+    assert simulate["inputs"]["D"]["schema"]["minimum"] == 1e-4
     assert simulate["inputs"]["D"]["minOccurs"] == 0
     # simulate runs synchronously under a cost limit, asynchronously by default
     assert simulate["jobControlOptions"] == ["async-execute", "sync-execute", "dismiss"]
@@ -174,7 +174,7 @@ def test_bad_scene_names_each_field(client, unchanged):
     body = assert_problem(r, 422)
     fields = {e["field"]: e["message"] for e in body["errors"]}
     assert set(fields) == {"inputs.D", "inputs.St", "inputs.bogus"}
-    assert "greater than 0" in fields["inputs.D"]
+    assert "greater than or equal to 0.0001" in fields["inputs.D"]
     assert "number" in fields["inputs.St"]
     assert "inputs.D" in body["detail"]
 
@@ -189,7 +189,7 @@ def test_inconsistent_scene_gives_the_validator_sentence(client, unchanged):
     ]
 
 
-@pytest.mark.parametrize("payload", [b"{not json", b'{"scene": {}}', b"[]"])
+@pytest.mark.parametrize("payload", [b'{"scene": {}}', b"[]"])
 def test_malformed_bodies_are_422(client, unchanged, payload):
     r = client.post(
         "/processes/simulate/execution",
@@ -239,21 +239,27 @@ def test_fit_law_accepts_bounded_options(client):
 
 
 @pytest.mark.parametrize(
-    "body",
+    "body, status, field",
     [
-        b'{"inputs": {"base": {"N": 10}, "grid": {"N": [1e400]}}}',
-        b'{"inputs": {"base": {"N": 10}, "grid": {"N": [10, -1e400]}}}',
-        b'{"inputs": {"base": {"N": 10}, "grid": {"Co": [NaN]}}}',
-        b'{"inputs": {"base": {"N": 10, "t_end": 1}, "grid": {"substeps": [1e300]}}}',
+        (b'{"inputs": {"base": {"N": 10}, "grid": {"N": [1e400]}}}', 422, "inputs.grid.N.0"),
+        (b'{"inputs": {"base": {"N": 10}, "grid": {"N": [10, -1e400]}}}', 422, "inputs.grid.N.1"),
+        (b'{"inputs": {"base": {"N": 10}, "grid": {"Co": [NaN]}}}', 400, None),  # not JSON
+        (
+            b'{"inputs": {"base": {"N": 10, "t_end": 1}, "grid": {"substeps": [1e300]}}}',
+            422,
+            "inputs",
+        ),
     ],
 )
-def test_sweep_grid_of_non_finite_or_huge_values_is_422(client, unchanged, body):
+def test_sweep_grid_of_non_finite_or_huge_values_is_4xx(client, unchanged, body, status, field):
     r = client.post(
         "/processes/sweep/execution",
         content=body,
         headers={**ASYNC, "Content-Type": "application/json"},
     )
-    assert assert_problem(r, 422)["errors"][0]["field"] == "inputs"
+    problem = assert_problem(r, status)
+    if field is not None:
+        assert problem["errors"][0]["field"] == field
 
 
 def test_bad_query_parameters_are_422(client):
