@@ -22,7 +22,6 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from .. import problems
 
-
 #: the methods a route may declare (HEAD and OPTIONS are answered here)
 CANDIDATES = ("GET", "POST", "PUT", "PATCH", "DELETE")
 
