@@ -120,23 +120,25 @@ class CalibrationRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     model: Literal["winterwerp", "kuprenas", "paper"]
-    t: list[float] | None = Field(None, description="measured times [s]")
-    D: list[float] | None = Field(None, description="measured floc sizes [um]")
+    t: list[float] | None = Field(None, max_length=100_000, description="measured times [s]")
+    D: list[float] | None = Field(None, max_length=100_000, description="measured floc sizes [um]")
     use_lab_data: bool = False
-    G: float | None = Field(None, gt=0, description="shear rate [1/s]")
-    c: float | None = Field(None, gt=0, description="mass concentration [kg/m^3]")
+    G: float | None = Field(None, gt=0, le=1e5, description="shear rate [1/s]")
+    c: float | None = Field(None, gt=0, lt=100, description="mass concentration [kg/m^3]")
     D_p: float | None = Field(None, gt=0, lt=1e-3, description="primary particle size [m]")
-    rho_p: float | None = Field(None, gt=0, description="particle density [kg/m^3]")
+    rho_p: float | None = Field(None, gt=0, le=1e5, description="particle density [kg/m^3]")
     temperature_c: float = Field(20.0, ge=-5, le=100, description="water temperature [C]")
-    rho_f: float | None = Field(None, gt=0, description="fluid density [kg/m^3]")
-    mu: float | None = Field(None, gt=0, description="dynamic viscosity [Pa s]")
+    rho_f: float | None = Field(None, gt=0, le=1e5, description="fluid density [kg/m^3]")
+    mu: float | None = Field(None, gt=0, lt=10, description="dynamic viscosity [Pa s]")
     n_f: float | None = Field(None, gt=1, le=3, description="fractal dimension")
-    F_y: float = Field(1e-10, gt=0, description="floc yield strength [N]")
-    p: float | None = Field(None, ge=0, description="breakup exponent (default 3 - n_f)")
-    q: float = Field(0.5, ge=0, description="q (Winterwerp) or q0 (Kuprenas)")
-    c2: float = Field(1.5, ge=0, description="Kuprenas q = q0 + c2 D/eta")
-    A_H: float = Field(1e-20, gt=0, description="Hamaker constant [J] (paper law)")
-    W: float | None = Field(None, ge=0, description="settling number (paper law; default Stokes)")
+    F_y: float = Field(1e-10, gt=0, le=1, description="floc yield strength [N]")
+    p: float | None = Field(None, ge=0, le=10, description="breakup exponent (default 3 - n_f)")
+    q: float = Field(0.5, ge=0, le=10, description="q (Winterwerp) or q0 (Kuprenas)")
+    c2: float = Field(1.5, ge=0, le=1e3, description="Kuprenas q = q0 + c2 D/eta")
+    A_H: float = Field(1e-20, gt=0, lt=1e-17, description="Hamaker constant [J] (paper law)")
+    W: float | None = Field(
+        None, ge=0, le=1e3, description="settling number (paper law; default Stokes)"
+    )
     t0: float | None = Field(None, ge=0, description="start time [s]; default first measured t")
     # below 1 cm: a larger "floc" is a unit mistake (e.g. um given as m), not a floc
     D0: float | None = Field(

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -56,7 +56,7 @@ class LatinHypercube(BaseModel):
         None, description="param -> [lo, hi] (null: the paper's Table 1 range)"
     )
     log: dict[str, bool] = Field(default_factory=dict, description="param -> sample in log space")
-    seed: int = Field(0, ge=0, description="seed of the design")
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="seed of the design")
 
     def resolved_ranges(self) -> dict[str, tuple[float, float]]:
         ranges = self.ranges if self.ranges is not None else dict.fromkeys(PAPER_RANGES)
@@ -88,7 +88,9 @@ class SweepRequest(BaseModel):
     )
     grid: dict[str, list[float]] | None = Field(None, description="param -> list of values")
     lhs: LatinHypercube | None = None
-    seeds: list[int] | None = Field(None, description="seeds of every point")
+    seeds: list[Annotated[int, Field(ge=0, le=2**63 - 1)]] | None = Field(
+        None, max_length=1000, description="seeds of every point (int64, for the trajectory file)"
+    )
     n_seeds: int | None = Field(None, ge=1, le=1000, description="seeds 0..n_seeds-1")
 
     @model_validator(mode="after")

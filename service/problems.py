@@ -22,6 +22,7 @@ OGC API - Processes exceptions are used where the standard names one.
 from __future__ import annotations
 
 import logging
+import uuid
 from collections.abc import Callable
 from typing import Any
 
@@ -31,7 +32,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from .processes.base import LimitError
+from .processes.base import InputError, LimitError
 from .queue import IdempotencyConflict, JobNotFound, ReservedIdempotencyKey
 
 log = logging.getLogger(__name__)
@@ -71,6 +72,9 @@ class ProblemDocument(BaseModel):
     instance: str | None = None
     errors: list[FieldError] | None = None
     limit: dict[str, Any] | None = None
+    errorId: str | None = Field(
+        None, description="of a 500: the id under which the server logged the error"
+    )
 
 
 class Problem(Exception):
@@ -231,7 +235,25 @@ MAPPING: dict[type[Exception], Callable[[Any], Problem]] = {
     JobNotFound: lambda exc: no_such_job(exc.job_id),
     IdempotencyConflict: _conflict,
     ReservedIdempotencyKey: _reserved_key,
+    InputError: lambda exc: invalid_input(
+        [{"loc": ("inputs", *loc), "msg": msg, "type": "value_error"} for loc, msg in exc.errors]
+    ),
 }
+
+
+INTERNAL_ERROR = "/problems/internal-error"
+
+
+def internal_error(error_id: str) -> Problem:
+    """A 500 that shows the client an id to quote, never the exception: the
+    class, message and traceback are in the server's log under that id."""
+    return Problem(
+        500,
+        "Internal server error",
+        f"an internal error occurred; quote error id {error_id} to the operator",
+        type=INTERNAL_ERROR,
+        errorId=error_id,
+    )
 
 
 def from_exception(exc: Exception) -> Problem:
@@ -240,16 +262,24 @@ def from_exception(exc: Exception) -> Problem:
         convert = MAPPING.get(cls)
         if convert is not None:
             return convert(exc)
-    return Problem(500, "Internal server error", f"{type(exc).__name__}: {exc}")
+    return internal_error(uuid.uuid4().hex[:16])
 
 
 def install(app: FastAPI) -> None:
     """Register the handler that turns every error into problem+json (see MAPPING)."""
 
     async def handler(request: Request, exc: Exception) -> JSONResponse:
-        if not any(cls in MAPPING for cls in type(exc).__mro__):
-            log.exception("unhandled error on %s %s", request.method, request.url.path)
-        return response(from_exception(exc), request.url.path)
+        problem = from_exception(exc)
+        if problem.status >= 500 and "errorId" in problem.extensions:
+            log.error(
+                "error %s: unhandled %s on %s %s",
+                problem.extensions["errorId"],
+                type(exc).__name__,
+                request.method,
+                request.url.path,
+                exc_info=exc,
+            )
+        return response(problem, request.url.path)
 
     for cls in (*MAPPING, Exception):
         app.add_exception_handler(cls, handler)

@@ -709,25 +709,31 @@ class JobStore:
 
     # ------------------------------------------------------------ dismiss
     def dismiss(self, job_id: str) -> JobRecord:
-        """Dismiss an accepted or running job (and a sweep's open children).
+        """Dismiss a job (OGC API - Processes: cancel it, or remove its results).
 
-        A running job's worker sees the change at its next heartbeat and
-        stops. A job already finished is returned unchanged. Raises
-        :class:`JobNotFound`.
+        An accepted or running job (and a sweep's open children) stops: a
+        running job's worker sees the change at its next heartbeat. A
+        finished job (successful or failed) loses its results: its outputs
+        are cleared, and a finished sweep's runs are dismissed with it (the
+        caller removes their files, see api/jobs.py). A dismissed job is
+        returned unchanged. Raises :class:`JobNotFound`.
         """
         with self._write() as s:
             job = s.get(Job, job_id)
             if job is None:
                 raise JobNotFound(job_id)
-            if job.status in TERMINAL:
+            if job.status == DISMISSED:
                 return _record(job)
             now = utcnow()
-            self._set_dismissed(job, now)
+            finished = job.status in TERMINAL
+            self._set_dismissed(job, now, finished)
+            # an open sweep stops its open runs; a finished one takes its runs along
+            kinds = [ACCEPTED, RUNNING, SUCCESSFUL, FAILED] if finished else [ACCEPTED, RUNNING]
             children = s.scalars(
-                select(Job).where(Job.parent_id == job_id, Job.status.in_([ACCEPTED, RUNNING]))
+                select(Job).where(Job.parent_id == job_id, Job.status.in_(kinds))
             ).all()
             for child in children:
-                self._set_dismissed(child, now)
+                self._set_dismissed(child, now, child.status in TERMINAL)
             s.flush()
             if children:  # a sweep: its runs and counts now show the dismissed runs
                 self._refresh_parent(s, job_id)
@@ -736,10 +742,14 @@ class JobStore:
             return _record(job)
 
     @staticmethod
-    def _set_dismissed(job: Job, now: dt.datetime) -> None:
+    def _set_dismissed(job: Job, now: dt.datetime, finished: bool = False) -> None:
         job.status = DISMISSED
         job.message = "dismissed"
-        job.finished = now
+        if finished:  # its results go (OGC: a dismissal removes them)
+            job.outputs = None
+            job.message = "dismissed; its results were removed"
+        else:
+            job.finished = now
         job.updated = now
         job.lease_expires = None
         # worker_id is kept: the supervisor uses it to find a worker that

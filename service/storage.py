@@ -84,7 +84,8 @@ def read_trajectory(data_dir: str | Path, job_id: str):
 
 
 def delete_job_files(data_dir: str | Path, job_id: str) -> None:
-    """Remove a job's trajectory and plots (missing files are fine)."""
+    """Remove a job's trajectory and plots (missing files are fine): a dismissed
+    job's outputs go with it (api/jobs.py, workers.run_one)."""
     path = trajectory_path(data_dir, job_id)
     path.unlink(missing_ok=True)
     path.with_suffix(LEGACY_SUFFIX).unlink(missing_ok=True)
@@ -145,7 +146,6 @@ def reconcile(data_dir: str | Path, store, *, now: float | None = None) -> Recon
     root = Path(data_dir).resolve()
     now = time.time() if now is None else now
     report = ReconcileReport(ran_at=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"))
-    suffix = Path(trajectory_relpath("x")).suffix
     status_of: dict[str, str | None] = {}
 
     def status(job_id: str) -> str | None:
@@ -156,7 +156,7 @@ def reconcile(data_dir: str | Path, store, *, now: float | None = None) -> Recon
 
     folder = root / TRAJECTORIES
     for path in sorted(folder.iterdir()) if folder.is_dir() else ():
-        job_id = _job_of(path.name, suffix)
+        job_id = _job_of(path.name, SUFFIX) or _job_of(path.name, LEGACY_SUFFIX)
         if job_id is None or not path.is_file():
             continue
         state = status(job_id)

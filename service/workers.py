@@ -161,7 +161,14 @@ def run_one(
     except (TypeError, ValueError) as exc:
         store.fail(job.id, worker_id, f"the process returned outputs that are not JSON: {exc}")
         return "failed"
-    return "successful" if store.complete(job.id, worker_id, outputs, laws=ctx.laws) else "stopped"
+    if store.complete(job.id, worker_id, outputs, laws=ctx.laws):
+        return "successful"
+    latest = store.get(job.id)
+    if latest is not None and latest.status == "dismissed":  # dismissed while it finished
+        from .storage import delete_job_files
+
+        delete_job_files(settings.data_dir, job.id)
+    return "stopped"
 
 
 def json_safe(value):

@@ -31,16 +31,16 @@ class PhysicalInputs(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     G: float = Field(gt=0, le=1e5, description="turbulent shear rate G [1/s]")
-    rho_f: float = Field(998.2, gt=0, description="fluid density [kg/m^3]")
+    rho_f: float = Field(998.2, gt=0, le=1e5, description="fluid density [kg/m^3]")
     mu: float = Field(1.0e-3, gt=0, lt=10, description="dynamic viscosity [Pa s]")
     D_p: float = Field(gt=0, lt=1e-3, description="primary particle diameter [m] (5 um = 5e-6)")
-    rho_p: float = Field(2650.0, gt=0, description="particle density [kg/m^3]")
+    rho_p: float = Field(2650.0, gt=0, le=1e5, description="particle density [kg/m^3]")
     A_H: float = Field(1e-20, gt=0, lt=1e-17, description="Hamaker constant [J]")
     c: float = Field(gt=0, lt=100, description="mass concentration [kg/m^3] (50 mg/l = 0.05)")
     W: float | None = Field(
         None, ge=0, description="dimensionless settling velocity; default: Stokes v_s / U0"
     )
-    g: float = Field(units.GRAVITY, ge=0, description="gravity [m/s^2]")
+    g: float = Field(units.GRAVITY, ge=0, le=1e3, description="gravity [m/s^2]")
 
 
 class DimensionlessInputs(BaseModel):
@@ -48,13 +48,13 @@ class DimensionlessInputs(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    St: float = Field(gt=0, description="Stokes number")
-    Co: float = Field(gt=0, description="cohesive number")
+    St: float = Field(gt=0, le=1e6, description="Stokes number")
+    Co: float = Field(gt=0, le=1e3, description="cohesive number")
     D: float = Field(gt=0, lt=1, description="primary particle diameter in L")
     phi: float = Field(gt=0, lt=1, description="pseudo volume fraction")
-    rho_s: float = Field(gt=0, description="density ratio")
-    W: float = Field(0.0, ge=0, description="settling velocity v_s / U0")
-    N: float | None = Field(None, ge=1, description="particles in the box: caps N_max")
+    rho_s: float = Field(gt=0, le=1e3, description="density ratio")
+    W: float = Field(0.0, ge=0, le=1e3, description="settling velocity v_s / U0")
+    N: float | None = Field(None, ge=1, le=1e15, description="particles in the box: caps N_max")
 
 
 class PredictRequest(BaseModel):
@@ -70,11 +70,15 @@ class PredictRequest(BaseModel):
     physical: PhysicalInputs | None = None
     dimensionless: DimensionlessInputs | None = None
     n_f: float = Field(2.0, ge=1, le=3, description="fractal dimension of the flocs")
-    t: list[float] | None = Field(None, description="output times (s, or model units)")
+    t: list[float] | None = Field(
+        None, max_length=100_000, description="output times (s, or model units)"
+    )
     n_t: int = Field(101, ge=2, le=100_000, description="points of the default time grid")
-    law: str = Field("paper", description="law id ('paper' or a stored fitted law)")
-    a1: float = Field(1.0, gt=0, description="N_max calibration factor")
-    a2: float = Field(1.0, gt=0, description="b calibration factor")
+    law: str = Field(
+        "paper", min_length=1, max_length=64, description="law id ('paper' or a stored fitted law)"
+    )
+    a1: float = Field(1.0, gt=0, le=1e6, description="N_max calibration factor")
+    a2: float = Field(1.0, gt=0, le=1e6, description="b calibration factor")
     D_0: float | None = Field(
         None, gt=0, description="initial mean floc size (m, or units of L); default D_p"
     )

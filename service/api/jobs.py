@@ -17,7 +17,7 @@ from .. import html, problems
 from ..processes import PROCESSES
 from ..queue import Cursor, JobRecord
 from ..settings import Settings
-from ..storage import existing_trajectory_path, plots_dir
+from ..storage import delete_job_files, existing_trajectory_path, plots_dir
 from . import plots
 from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep, WatcherDep
 from .links import TRAJECTORY_PROCESSES, job_links
@@ -161,10 +161,22 @@ def job_page(request: Request, job: JobRecord, store, settings: Settings):
     "/jobs/{job_id}",
     response_model=StatusInfo,
     responses=NOT_FOUND,
-    summary="Dismiss a job (a running job is stopped and its worker freed)",
+    summary="Dismiss a job: a running one is stopped, a finished one loses its results",
 )
-async def dismiss(job: JobDep, executor: ExecutorDep):
-    return json_response(status_info(await run_in_threadpool(executor.cancel, job.id)))
+async def dismiss(job: JobDep, executor: ExecutorDep, settings: SettingsDep, store: StoreDep):
+    return json_response(
+        status_info(await run_in_threadpool(_dismiss, job.id, executor, store, settings))
+    )
+
+
+def _dismiss(job_id: str, executor, store, settings) -> JobRecord:
+    """Dismiss the job; a dismissed job's files go too (a late writer's: storage.reconcile)."""
+    record = executor.cancel(job_id)
+    if record.status == "dismissed":
+        dismissed = [c.id for c in store.children(record.id) if c.status == "dismissed"]
+        for dismissed_id in (record.id, *dismissed):
+            delete_job_files(settings.data_dir, dismissed_id)
+    return record
 
 
 def require_successful(job: JobRecord) -> None:

@@ -18,7 +18,8 @@ client or fuzzer trusts it literally. :func:`install` replaces
 * **Every status the service answers.** 500 (with an error id) and 413 (a
   body over the upload limit; any request may carry one) on every
   operation; 401 on writes when a token is set; 400 (unparseable body),
-  413 and 422 on executions; 422 wherever there are parameters.
+  413 and 422 on executions; 422 wherever there are parameters; 404
+  wherever the path names a resource.
 * **HEAD and OPTIONS** (answered by ``api/methods.py``) are declared for
   every path with a GET (HEAD: the GET's statuses, no body) and for every
   path (OPTIONS: 204 with ``Allow``).
@@ -125,6 +126,22 @@ def _options_of(path_item: dict[str, Any], path: str) -> dict[str, Any]:
 
 EXECUTION = "/processes/{process_id}/execution"
 
+#: a valid execute request per built-in process (the document's examples; a
+#: client or fuzzer that sends one gets a job, or predict's results)
+EXAMPLES: dict[str, dict[str, Any]] = {
+    "simulate": {"inputs": {"N": 10, "t_end": 2.0, "seed": 1}},
+    "sweep": {"inputs": {"base": {"N": 10, "t_end": 2.0}, "grid": {"St": [0.1, 1.0]}}},
+    "fit-law": {"inputs": {"job_ids": ["<id of a successful sweep or simulate job>"]}},
+    "calibrate": {"inputs": {"model": "winterwerp", "use_lab_data": True}},
+    "predict": {
+        "inputs": {
+            "physical": {"G": 35.0, "D_p": 7e-6, "c": 0.05, "rho_p": 2500.0},
+            "n_f": 2.5,
+            "n_t": 11,
+        }
+    },
+}
+
 
 def _execution_paths(schema: dict[str, Any]) -> None:
     """Replace the templated execution path by one path per available process."""
@@ -152,7 +169,10 @@ def _execution_paths(schema: dict[str, Any]) -> None:
         operation["requestBody"] = {
             "required": True,
             "content": {
-                "application/json": {"schema": {"$ref": f"#/components/schemas/{model.__name__}"}}
+                "application/json": {
+                    "schema": {"$ref": f"#/components/schemas/{model.__name__}"},
+                    **({"example": EXAMPLES[process.id]} if process.id in EXAMPLES else {}),
+                }
             },
         }
         responses = operation["responses"]
@@ -193,6 +213,10 @@ def build(app: FastAPI, extra_models: dict[str, Any]) -> dict[str, Any]:
                 operation.pop("security", None)
             if operation.get("parameters") or "requestBody" in operation:
                 _declare(operation, "422", "invalid input: each bad field named with the reason")
+            if any(p.get("in") == "path" for p in operation.get("parameters", [])):
+                _declare(
+                    operation, "404", "no such resource (the path names one that is not there)"
+                )
             for status, description in GENERAL.items():
                 _declare(operation, status, description)
             _fix_errors(operation)

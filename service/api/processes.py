@@ -52,7 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 from pydantic_core import to_json
 
 from .. import html, problems
-from ..processes import PROCESSES, LimitError, Process, execute_inline
+from ..processes import PROCESSES, InputError, LimitError, Process, execute_inline
 from . import body
 from .deps import ProcessDep
 from .jobs import json_response, require_successful, status_info
@@ -243,10 +243,11 @@ def checked_inputs(process: Process, raw: bytes, settings, store) -> Execution:
     inputs = request.inputs
     try:
         process.check_limits(inputs, settings)
-    except LimitError:
-        raise  # a 413 (problems.MAPPING)
+    except (LimitError, InputError):
+        raise  # a 413, or a 422 naming each field (problems.MAPPING)
     except (ValueError, ArithmeticError) as exc:  # e.g. a sweep point whose scene is impossible
         raise problems.bad_inputs(str(exc)) from None
+    process.check_references(inputs, store)  # InputError: a 422 naming each reference
     return Execution(
         inputs=inputs.model_dump(mode="json", exclude_unset=True),
         model=inputs,

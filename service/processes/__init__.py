@@ -15,6 +15,7 @@ from __future__ import annotations
 from . import calibrate, fit_law, predict, simulate, sweep
 from .base import (
     PROCESSES,
+    InputError,
     JobContext,
     JobStopped,
     LimitError,
@@ -39,6 +40,7 @@ __all__ = [
     "FitLawRequest",
     "FitOptions",
     "JobContext",
+    "InputError",
     "JobStopped",
     "LimitError",
     "Output",

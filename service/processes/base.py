@@ -48,6 +48,15 @@ class LimitError(ValueError):
         super().__init__(msg)
 
 
+class InputError(ValueError):
+    """Inputs that are well-formed but refused, each with its field path and the
+    reason (the API answers 422 naming each field, ``inputs.`` prefixed)."""
+
+    def __init__(self, errors: list[tuple[tuple[str | int, ...], str]]):
+        self.errors = errors
+        super().__init__("; ".join(f"{'.'.join(map(str, loc))}: {msg}" for loc, msg in errors))
+
+
 @dataclasses.dataclass
 class JobContext:
     """What a running process may use: its job, the data folder, progress, cancellation.
@@ -148,6 +157,9 @@ def outputs(*specs: tuple[str, str, str, str] | tuple[str, str, str, str, bool])
 #: ``limits(inputs, settings)``: raise LimitError (or ValueError) for a request
 #: too large for the settings' limits; ``inputs`` is the validated model
 LimitsHook = Callable[[Any, Any], None]
+#: ``references(inputs, store)``: raise InputError for inputs that name what the
+#: store does not have (fit-law's job ids), so they are refused, not queued
+ReferencesHook = Callable[[Any, Any], None]
 
 
 @dataclasses.dataclass
@@ -167,6 +179,7 @@ class Process:
     #: ``cost(inputs)``: the work of a request in particle-steps, for a process that
     #: runs synchronously when that is under ``Settings.max_sync_particle_steps``
     cost: Callable[[Any], float] | None = None
+    references: ReferencesHook | None = None
     _model: type[BaseModel] | None = dataclasses.field(default=None, repr=False)
 
     @property
@@ -199,6 +212,11 @@ class Process:
         """
         if self.limits is not None:
             self.limits(inputs, settings)
+
+    def check_references(self, inputs: BaseModel, store: Any) -> None:
+        """Refuse inputs that name things the store does not have (InputError)."""
+        if self.references is not None and store is not None:
+            self.references(inputs, store)
 
 
 PROCESSES: dict[str, Process] = {}

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import uuid
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from .base import JobContext, JobStopped, LimitError, Process, outputs, to_json
+from .base import InputError, JobContext, JobStopped, LimitError, Process, outputs, to_json
 
 #: fit-law law ids are uuid5(LAW_NAMESPACE, job id): a re-run stores the same law
 LAW_NAMESPACE = uuid.uuid5(uuid.NAMESPACE_URL, "https://floclab/laws")
@@ -32,8 +32,12 @@ class FitLawRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    job_ids: list[str] = Field(..., min_length=1, description="sweep or simulate job ids")
-    name: str | None = Field(None, description="name of the fitted law")
+    job_ids: list[Annotated[str, Field(min_length=1, max_length=64)]] = Field(
+        ..., min_length=1, max_length=100_000, description="sweep or simulate job ids"
+    )
+    name: str | None = Field(
+        None, min_length=1, max_length=255, description="name of the fitted law"
+    )
     options: FitOptions = Field(default_factory=FitOptions, description="passed to refit_law")
 
 
@@ -43,6 +47,31 @@ def check_limits(request: FitLawRequest, settings: Any) -> None:
         raise LimitError(
             "max_sweep_runs", len(request.job_ids), settings.max_sweep_runs, "jobs to fit"
         )
+
+
+def check_references(request: FitLawRequest, store: Any) -> None:
+    """Every job id names a successful sweep or simulate job, at submission.
+
+    An unknown id, a job of another process or one that is not (or not yet)
+    successful would make the fit fail after it was queued; refused here
+    instead, each id named (``inputs.job_ids.2: no such job 'abc'``).
+    """
+    errors: list[tuple[tuple[str | int, ...], str]] = []
+    for i, job_id in enumerate(request.job_ids):
+        job = store.get(job_id)
+        if job is None:
+            errors.append((("job_ids", i), f"no such job {job_id!r}"))
+        elif job.process not in ("sweep", "simulate"):
+            errors.append((("job_ids", i), f"job {job_id} is a {job.process} job: it has no runs"))
+        elif job.status != "successful":
+            errors.append(
+                (
+                    ("job_ids", i),
+                    f"{job.process} job {job_id} is {job.status}: fit it once it is successful",
+                )
+            )
+    if errors:
+        raise InputError(errors)
 
 
 def gather_runs(store: Any, job_ids: list[str]) -> list[dict]:
@@ -131,4 +160,5 @@ PROCESS = Process(
         ("skipped_runs", "array", "runs skipped", "job ids without a fitted record"),
         ("law", "object", "the law", "the refitted law (engine.laws.refit_law)"),
     ),
+    references=check_references,
 )

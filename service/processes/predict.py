@@ -2,7 +2,26 @@
 
 from __future__ import annotations
 
-from .base import JobContext, Process, outputs, to_json
+import math
+from typing import Any
+
+from .base import InputError, JobContext, Process, outputs, to_json
+
+
+def check_references(request: Any, store: Any) -> None:
+    """The law named exists (checked at submission, so a queued predict cannot
+    fail later for an unknown law)."""
+    if request.law != "paper" and store.laws.get(request.law) is None:
+        known = ", ".join(item["id"] for item in store.laws.list()) or "none"
+        raise InputError([(("law",), f"no law with id {request.law!r}; known laws: {known}")])
+
+
+def _first_non_finite(result: dict) -> str | None:
+    for key, value in result.items():
+        values = value if isinstance(value, list) else [value]
+        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+            return key
+    return None
 
 
 def execute(inputs: dict, ctx: JobContext) -> dict:
@@ -16,7 +35,17 @@ def execute(inputs: dict, ctx: JobContext) -> dict:
             known = ", ".join(item["id"] for item in ctx.store.laws.list()) or "none"
             raise ValueError(f"law: no law with id {request.law!r}; known laws: {known}")
         law = laws.FittedLaw.model_validate(stored["body"])
-    return to_json(laws.predict(request, law=law))
+    import numpy as np
+
+    with np.errstate(all="ignore"):  # overflow is caught below, with the output named
+        result = to_json(laws.predict(request, law=law))
+    bad = _first_non_finite(result)
+    if bad is not None:  # e.g. a power law evaluated far outside its data: inf or 0 * inf
+        raise ValueError(
+            f"the law gives a non-finite {bad} at these inputs; it does not extend this far "
+            "(the paper's Table 1 ranges are in the warnings of a finite prediction)"
+        )
+    return result
 
 
 PROCESS = Process(
@@ -50,4 +79,5 @@ PROCESS = Process(
         ("D_f_eq", "number", "equilibrium floc size [L]", "dimensionless inputs", True),
         ("N_cap", "number", "N cap", "the box's N when given (dimensionless)", True),
     ),
+    references=check_references,
 )

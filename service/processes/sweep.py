@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Any
 
-from .base import JobContext, LimitError, Process, outputs
+from pydantic import TypeAdapter, ValidationError
+
+from .base import InputError, JobContext, LimitError, Process, outputs
 from .simulate import check_scene
 
 
@@ -14,6 +17,7 @@ def check_limits(request: Any, settings: Any) -> None:
 
     ``request`` is a :class:`floclab.engine.sweep.SweepRequest`.
     """
+    _check_base_types(request.base)
     for name, values in (request.grid or {}).items():
         for i, value in enumerate(values):
             if not math.isfinite(value):  # e.g. 1e400 in the JSON is inf
@@ -25,6 +29,30 @@ def check_limits(request: Any, settings: Any) -> None:
 
     for scene in expand(request):
         check_scene(scene, settings)
+
+
+def _check_base_types(base: dict[str, Any]) -> None:
+    """The base scene's fields as strictly typed as a simulate request's.
+
+    ``base`` is a free-form object in the sweep's model (the scene is
+    checked when the sweep is expanded, in Python's lax mode), so each known
+    field is checked here in pydantic's strict JSON mode: ``"N": "50"`` or
+    ``"N": true`` is refused like in a simulate request. Unknown fields are
+    left to the expansion, which names them.
+    """
+    from floclab.engine.scene import Scene
+
+    errors: list[tuple[tuple[str | int, ...], str]] = []
+    for name, value in base.items():
+        field = Scene.model_fields.get(name)
+        if field is None:
+            continue
+        try:
+            TypeAdapter(field.annotation).validate_json(json.dumps(value), strict=True)
+        except ValidationError as exc:
+            errors.extend((("base", name, *e["loc"]), e["msg"]) for e in exc.errors())
+    if errors:
+        raise InputError(errors)
 
 
 def execute(inputs: dict, ctx: JobContext) -> dict:

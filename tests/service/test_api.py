@@ -231,8 +231,11 @@ def test_fit_law_options_are_known_and_bounded(client, unchanged, options, field
 
 
 def test_fit_law_accepts_bounded_options(client):
+    store = client.app.state.store  # a finished run to fit (fit-law refuses unknown ids)
+    run = store.claim("w", lease_seconds=60) if submit(client) else None
+    assert store.complete(run.id, "w", {"summary": {}})
     info = submit(
-        client, {"job_ids": ["a"], "options": {"n_boot": 10_000, "seed": 7}}, process="fit-law"
+        client, {"job_ids": [run.id], "options": {"n_boot": 10_000, "seed": 7}}, process="fit-law"
     )
     job = client.app.state.store.get(info["jobID"])
     assert job.inputs["options"] == {"n_boot": 10_000, "seed": 7}
