@@ -188,6 +188,10 @@ def execution_model(process: Process) -> type[BaseModel]:
     return _execution_model(process.id, process.inputs_model)
 
 
+#: OGC's ``response`` member of an execute request
+ResponseMode = Literal["raw", "document"]
+
+
 @functools.cache
 def _execution_model(process_id: str, inputs_model: type[BaseModel]) -> type[BaseModel]:
     name = "".join(part.capitalize() for part in process_id.replace("_", "-").split("-"))
@@ -206,7 +210,7 @@ def _execution_model(process_id: str, inputs_model: type[BaseModel]) -> type[Bas
             ),
         ),
         response=(
-            Literal["raw", "document"] | None,
+            ResponseMode | None,
             Field(None, description="accepted; the answer is always a results document"),
         ),
         subscriber=(
@@ -233,14 +237,15 @@ def checked_inputs(process: Process, raw: bytes, settings, store) -> Execution:
             body.strict_json(document), strict=True
         )
     except ValidationError as exc:
-        raise problems.invalid_input(list(exc.errors())) from None
-    unknown = unknown_outputs(process, request.outputs)
+        raise problems.invalid_input([dict(e) for e in exc.errors()]) from None
+    request_outputs: dict[str, Any] | None = getattr(request, "outputs")  # noqa: B009
+    unknown = unknown_outputs(process, request_outputs)
     if unknown:
         raise problems.bad_inputs(
             f"outputs: {', '.join(unknown)} not among the outputs of {process.id} "
             f"({', '.join(process.outputs)})"
         )
-    inputs = request.inputs
+    inputs: BaseModel = getattr(request, "inputs")  # noqa: B009 - a field of a dynamic model
     try:
         process.check_limits(inputs, settings)
     except (LimitError, InputError):
@@ -251,7 +256,7 @@ def checked_inputs(process: Process, raw: bytes, settings, store) -> Execution:
     return Execution(
         inputs=inputs.model_dump(mode="json", exclude_unset=True),
         model=inputs,
-        outputs=list(request.outputs) if request.outputs else None,
+        outputs=list(request_outputs) if request_outputs else None,
     )
 
 
