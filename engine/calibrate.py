@@ -139,7 +139,9 @@ class CalibrationRequest(BaseModel):
     W: float | None = Field(
         None, ge=0, le=1e3, description="settling number (paper law; default Stokes)"
     )
-    t0: float | None = Field(None, ge=0, description="start time [s]; default first measured t")
+    t0: float | None = Field(
+        None, ge=0, le=1e9, description="start time [s]; default first measured t"
+    )
     # below 1 cm: a larger "floc" is a unit mistake (e.g. um given as m), not a floc
     D0: float | None = Field(
         None, gt=0, lt=1e4, description="size at t0 [um] (< 1 cm); default first measured D"

@@ -147,7 +147,7 @@ class Scene(BaseModel):
     phi: float | None = Field(None, gt=0, lt=1, description="pseudo volume fraction")
     rho_s: float = Field(1.0, ge=1e-3, le=1e3, description="particle/fluid density ratio")
     W: float = Field(0.0, ge=0, le=1e3, description="settling velocity v_s/U0")
-    St: float = Field(0.1, ge=1e-6, le=1e6, description="Stokes number")
+    St: float = Field(0.1, ge=1e-6, le=1e15, description="Stokes number (1e12: no drag)")
     Co: float = Field(5e-4, ge=0, le=1e3, description="cohesive number (max cohesive force)")
     Lx: float = Field(2.0, gt=0, le=1000, description="box length in x (multiple of 2)")
     Ly: float = Field(2.0, gt=0, le=1000, description="box length in y (multiple of 2)")

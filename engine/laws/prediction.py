@@ -38,7 +38,7 @@ class PhysicalInputs(BaseModel):
     A_H: float = Field(1e-20, gt=0, lt=1e-17, description="Hamaker constant [J]")
     c: float = Field(gt=0, lt=100, description="mass concentration [kg/m^3] (50 mg/l = 0.05)")
     W: float | None = Field(
-        None, ge=0, description="dimensionless settling velocity; default: Stokes v_s / U0"
+        None, ge=0, le=1e3, description="dimensionless settling velocity; default: Stokes v_s / U0"
     )
     g: float = Field(units.GRAVITY, ge=0, le=1e3, description="gravity [m/s^2]")
 

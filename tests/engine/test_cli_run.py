@@ -77,7 +77,7 @@ def test_run_refuses_a_bad_scene_naming_the_field(tmp_path):
         timeout=120,
     )
     assert proc.returncode == 2
-    assert "D:" in proc.stderr and "greater than 0" in proc.stderr
+    assert "D:" in proc.stderr and "greater than or equal to 0.0001" in proc.stderr
     assert not (tmp_path / "x.h5md").exists()
 
 

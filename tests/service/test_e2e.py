@@ -339,7 +339,10 @@ def test_cli_submit_sweep_status_against_the_server(server, tmp_path):
 
     scene.write_text(json.dumps({"N": 12, "D": 0}))
     bad = floclab("submit", str(scene), url=server.url)
-    assert bad.returncode == 2 and "inputs.D: Input should be greater than 0" in bad.stderr
+    assert (
+        bad.returncode == 2
+        and "inputs.D: Input should be greater than or equal to 0.0001" in bad.stderr
+    )
 
 
 def test_bench_api_against_the_server(server):
