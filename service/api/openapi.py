@@ -181,6 +181,24 @@ def _execution_paths(schema: dict[str, Any]) -> None:
             responses.pop("200", None)  # queued whatever Prefer says
         paths[f"/processes/{process.id}/execution"] = {"post": operation}
     add_models(schema, models)
+    _sweep_base_is_a_scene(_schemas_of(schema))
+
+
+def _sweep_base_is_a_scene(components: dict[str, Any]) -> None:
+    """The sweep's ``base`` is a free-form object in its model (each run's scene
+    is validated when the sweep expands); the document says what it takes: the
+    scene's fields, all optional."""
+    sweep, scene = components.get("SweepRequest"), components.get("Scene")
+    if not sweep or not scene or "base" not in sweep.get("properties", {}):
+        return
+    base = sweep["properties"]["base"]
+    sweep["properties"]["base"] = {
+        "type": "object",
+        "title": base.get("title", "Base"),
+        "description": base.get("description", ""),
+        "properties": copy.deepcopy(scene.get("properties", {})),
+        "additionalProperties": False,
+    }
 
 
 def build(app: FastAPI, extra_models: dict[str, Any]) -> dict[str, Any]:

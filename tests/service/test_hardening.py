@@ -340,6 +340,9 @@ def test_openapi_execution_bodies_carry_each_process_inputs(client):
     assert scene["properties"]["seed"]["maximum"] == 2**63 - 1
     assert scene["properties"]["t_end"]["maximum"] == 1e7
     assert scene["properties"]["N"]["anyOf"][0]["type"] == "integer"
+    base = schemas["SweepRequest"]["properties"]["base"]  # a scene's fields, all optional
+    assert base["additionalProperties"] is False
+    assert base["properties"]["seed"] == scene["properties"]["seed"]
 
 
 # ----------------------------------------------------------- HEAD, OPTIONS

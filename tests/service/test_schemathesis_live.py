@@ -50,9 +50,11 @@ CHECKS = [
     response_headers_conformance,
     response_schema_conformance,
 ]
-#: examples per operation and generation mode; HEAD/OPTIONS have no inputs worth more
-EXAMPLES = {"positive": 5, "negative": 4}
-HEADLESS_EXAMPLES = 2
+#: examples per operation and generation mode; HEAD/OPTIONS have no inputs worth more.
+#: FLOCLAB_SCHEMATHESIS_EXAMPLES=<n> runs n of each instead (a longer run by hand).
+_N = int(os.environ.get("FLOCLAB_SCHEMATHESIS_EXAMPLES", "0"))
+EXAMPLES = {"positive": _N or 5, "negative": _N or 4}
+HEADLESS_EXAMPLES = max(2, _N // 5)
 
 
 def _free_port() -> int:
