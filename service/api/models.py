@@ -93,25 +93,6 @@ class ProcessList(Document):
     links: list[Link]
 
 
-class ExecuteRequest(BaseModel):
-    """Body of ``POST /processes/{id}/execution`` (OGC execute request)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    inputs: dict[str, Any] = Field(description="the process inputs; see GET /processes/{id}")
-    outputs: dict[str, Any] | None = Field(
-        None,
-        description="output ids to return (keys; values are ignored): a synchronous answer "
-        "holds only these; an id the process does not declare is a 422. Without it, all",
-    )
-    response: Literal["raw", "document"] | None = Field(
-        None, description="accepted; the answer is always a results document"
-    )
-    subscriber: dict[str, Any] | None = Field(
-        None, description="accepted and ignored (no callbacks)"
-    )
-
-
 class StatusInfo(Document):
     """The state of one job (OGC statusInfo), plus floclab's parent/attempt fields."""
 
