@@ -146,7 +146,7 @@ EXAMPLES: dict[str, dict[str, Any]] = {
 def _execution_paths(schema: dict[str, Any]) -> None:
     """Replace the templated execution path by one path per available process."""
     from ..processes import PROCESSES
-    from .processes import execution_model
+    from .processes import execution_model, job_control
 
     paths = schema.get("paths", {})
     template = paths.pop(EXECUTION, None)
@@ -177,8 +177,14 @@ def _execution_paths(schema: dict[str, Any]) -> None:
         }
         responses = operation["responses"]
         responses.pop("404", None)  # the process exists
-        if not process.sync:
+        if "sync-execute" not in job_control(process):
             responses.pop("200", None)  # queued whatever Prefer says
+        elif not process.sync:  # a run the request waits for (Prefer: respond-sync)
+            responses["409"]["description"] += "; or the synchronous run failed"
+            responses["410"] = {
+                "description": "the synchronous run was dismissed while the request waited",
+                "content": _problem_content(),
+            }
         paths[f"/processes/{process.id}/execution"] = {"post": operation}
     add_models(schema, models)
     _sweep_base_is_a_scene(_schemas_of(schema))

@@ -306,7 +306,9 @@ def test_openapi_errors_are_problem_json_and_every_status_is_declared(client):
     for process in ("simulate", "sweep", "fit-law", "calibrate", "predict"):
         post = document["paths"][f"/processes/{process}/execution"]["post"]
         assert {"400", "413", "422"} <= set(post["responses"])
-        assert ("200" in post["responses"]) == (process == "predict")
+        # 200 where the process can answer synchronously (predict; simulate with respond-sync)
+        assert ("200" in post["responses"]) == (process in ("predict", "simulate"))
+        assert ("410" in post["responses"]) == (process == "simulate")
     assert "/processes/{process_id}/execution" not in document["paths"]
 
 
