@@ -7,10 +7,11 @@ import time
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
+from urllib.parse import urlencode
 
 from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import FileResponse, Response, StreamingResponse
+from fastapi.responses import FileResponse, RedirectResponse, Response, StreamingResponse
 from pydantic import BaseModel
 
 from .. import html, problems
@@ -81,7 +82,20 @@ def _cursor(token: str | None) -> Cursor | None:
         ) from None
 
 
-@router.get("/jobs", response_model=JobList, summary="List jobs (newest first)")
+def _report_index(status, processes, parent) -> str:
+    """The report's job index for the first status and process asked for (it takes one each)."""
+    query = {"status": status[0] if status else None}
+    query.update(process=processes[0] if processes else None, parent=parent)
+    args = urlencode({k: v for k, v in query.items() if v})
+    return "/report" + (f"?{args}" if args else "")
+
+
+@router.get(
+    "/jobs",
+    response_model=JobList,
+    summary="List jobs (newest first)",
+    responses={303: {"description": "a browser asking for HTML: see the report's job index"}},
+)
 async def list_jobs(
     request: Request,
     store: StoreDep,
@@ -105,6 +119,8 @@ async def list_jobs(
     """Newest first. The ``next`` link carries a cursor (the last job of this
     page), so paging costs the same on page 1000 as on page 1 and jobs
     submitted meanwhile neither repeat nor skip entries."""
+    if html.wants_html(request):  # a person's browser: the report's job index, same filters
+        return RedirectResponse(_report_index(status, processID or process, parent), 303)
     after = _cursor(cursor)
     page = await run_in_threadpool(
         store.page,

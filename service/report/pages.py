@@ -16,6 +16,7 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
+from urllib.parse import urlencode
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse, Response
@@ -23,7 +24,7 @@ from fastapi.templating import Jinja2Templates
 
 from .. import problems, storage
 from ..api.deps import JobDep, SettingsDep, StoreDep
-from ..queue import JobRecord, JobStore
+from ..queue import Cursor, JobRecord, JobStore
 from . import data, figures
 
 TEMPLATES = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
@@ -48,25 +49,34 @@ def index(
     store: StoreDep,
     status: Annotated[str | None, Query(description="only jobs in this state")] = None,
     process: Annotated[str | None, Query(description="only jobs of this process")] = None,
+    parent: Annotated[str | None, Query(description="only the runs of this sweep")] = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
-    offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
+    cursor: Annotated[
+        str | None, Query(max_length=200, description="from an 'older' link: the page after it")
+    ] = None,
 ) -> HTMLResponse:
-    jobs, total = store.list(status=status, process=process, limit=limit, offset=offset)
-    query = {k: v for k, v in (("status", status), ("process", process)) if v}
-
-    def page_link(new_offset: int) -> str:
-        args = {**query, "limit": limit, "offset": new_offset}
-        return "/report?" + "&".join(f"{k}={v}" for k, v in args.items())
-
+    """Newest first, in keyset pages (the store's cursor), so a page costs the
+    same at any depth of a long history."""
+    try:
+        after = Cursor.decode(cursor) if cursor else None
+    except ValueError as exc:
+        raise problems.invalid_input(
+            [{"loc": ("query", "cursor"), "msg": str(exc), "type": "value_error"}]
+        ) from None
+    page = store.page(status, process, parent, limit=limit, after=after)
+    query = {k: v for k, v in (("status", status), ("process", process), ("parent", parent)) if v}
+    older = None
+    if page.next is not None:
+        older = "/report?" + urlencode({**query, "limit": limit, "cursor": page.next.encode()})
     return _page(
         request,
         "index.html",
-        jobs=jobs,
-        total=total,
+        jobs=page.jobs,
+        total=page.total,
         counts=store.counts(),
-        previous=page_link(max(0, offset - limit)) if offset > 0 else None,
-        next=page_link(offset + limit) if offset + limit < total else None,
-        offset=offset,
+        newest="/report?" + urlencode(query) if cursor else None,
+        next=older,
+        parent=parent,
     )
 
 

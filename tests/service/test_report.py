@@ -152,3 +152,49 @@ def test_unknown_figure_is_a_404_naming_the_figures(server, jobs):
     response = httpx.get(f"{server.url}/report/jobs/{jobs['run']}/figures/nope.png")
     assert response.status_code == 404
     assert "binary" in response.json()["detail"]
+
+
+def _index_ids(html_text: str) -> list[str]:
+    """Job ids of the rows of a report index page (first column links)."""
+    import re
+
+    return re.findall(r'<td class="job"><a href="/report/jobs/([0-9a-f-]{36})">', html_text)
+
+
+def test_index_pages_by_cursor_without_repeats_or_gaps(server, jobs):
+    with httpx.Client(base_url=server.url, timeout=30) as http:
+        total = http.get("/jobs", params={"limit": 1}).json()["numberMatched"]
+        seen, url = [], "/report?limit=2"
+        for _ in range(total):  # bounded: one page per job at most
+            page = http.get(url)
+            assert page.status_code == 200
+            seen += _index_ids(page.text)
+            older = [h for h in _hrefs(page.text) if "cursor=" in h]
+            if not older:
+                break
+            url = older[0].replace("&amp;", "&")
+    assert len(seen) == total and len(set(seen)) == total
+
+
+def _hrefs(html_text: str) -> list[str]:
+    import re
+
+    return re.findall(r'href="([^"]+)"', html_text)
+
+
+def test_index_of_one_sweep_lists_its_runs_only(server, jobs):
+    with httpx.Client(base_url=server.url, timeout=30) as http:
+        page = http.get("/report", params={"parent": jobs["sweep"]}).text
+        children = http.get("/jobs", params={"parent": jobs["sweep"]}).json()["jobs"]
+    assert sorted(_index_ids(page)) == sorted(c["jobID"] for c in children)
+    assert len(children) == 4
+
+
+def test_a_browser_asking_for_the_job_list_is_sent_to_the_report_index(server, jobs):
+    with httpx.Client(base_url=server.url, timeout=30) as http:
+        answer = http.get("/jobs?processID=sweep", headers={"Accept": "text/html"})
+        assert answer.status_code == 303
+        assert answer.headers["location"] == "/report?process=sweep"
+        page = http.get(answer.headers["location"]).text
+        assert http.get("/jobs", headers={"Accept": "application/json"}).status_code == 200
+    assert _index_ids(page) == [jobs["sweep"]]
