@@ -29,28 +29,34 @@ BENCHES = {
         "floclab.service.bench_api",
         "server CPU per request, req/s and latency of the API under wrk (empty and 100 000 jobs)",
     ),
+    "dask": ("floclab.service.bench_dask", "sweep throughput and overheads: Dask against local"),
 }
 
 
 # ------------------------------------------------------------------ serve
+def serve_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The settings ``floclab serve``'s flags set (the rest come from FLOCLAB_*)."""
+    values = {
+        "host": args.host,
+        "port": args.port,
+        "workers": args.workers,
+        "data_dir": args.data_dir,
+        "database_url": args.database_url,
+        "executor": args.executor,
+        "dask_scheduler": args.scheduler,
+    }
+    if args.scheduler and not args.executor:  # a scheduler address means Dask
+        values["executor"] = "dask"
+    return {key: value for key, value in values.items() if value is not None}
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from .app import create_app
     from .settings import Settings
 
-    overrides = {
-        key: value
-        for key, value in {
-            "host": args.host,
-            "port": args.port,
-            "workers": args.workers,
-            "data_dir": args.data_dir,
-            "database_url": args.database_url,
-        }.items()
-        if value is not None
-    }
-    settings = Settings(**overrides)
+    settings = Settings(**serve_overrides(args))
     # No access log unless asked for: a log record per request costs more CPU
     # than a small request itself.
     options = {
@@ -216,6 +222,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--data-dir", type=Path, help="data folder (default ./floclab-data, $FLOCLAB_DATA_DIR)"
     )
     serve.add_argument("--database-url", help="SQLAlchemy URL (default SQLite in the data folder)")
+    serve.add_argument(
+        "--executor",
+        choices=["local", "dask"],
+        help="who runs the jobs: local worker processes (default) or Dask ($FLOCLAB_EXECUTOR)",
+    )
+    serve.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="Dask scheduler, e.g. tcp://head:8786 (implies --executor dask; without it "
+        "Dask starts a LocalCluster of --workers processes; $FLOCLAB_DASK_SCHEDULER)",
+    )
     serve.add_argument(
         "--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"]
     )

@@ -1013,3 +1013,52 @@ class JobStore:
             parent.status = SUCCESSFUL if (by_status[SUCCESSFUL] > 0 or n == 0) else FAILED
             parent.finished = now
             parent.progress = 100.0 if parent.status == SUCCESSFUL else parent.progress
+
+    # ================================================= executors' service-side helpers
+    # Used by the worker pool's supervisor and by the Dask executor, which
+    # both run in the service process: the only writer of the database.
+
+    def mark_compiling(self, compiling: bool) -> int:
+        """Show the queued jobs as waiting for the workers to compile the engine.
+
+        ``True``: every accepted job not already marked gets the message
+        :data:`COMPILING_MESSAGE` (status stays ``accepted``); ``False``: the
+        marked ones read "queued" again. Returns the number of jobs changed.
+        """
+        if compiling:
+            where = [Job.message.is_(None) | ~Job.message.startswith(COMPILING_PREFIX)]
+            message = COMPILING_MESSAGE
+        else:
+            where = [Job.message.startswith(COMPILING_PREFIX)]
+            message = "queued"
+        with self._write() as s:
+            result = s.execute(
+                update(Job)
+                .where(Job.status == ACCEPTED, *where)
+                .values(message=message)
+                .execution_options(synchronize_session=False)
+            )
+            return int(result.rowcount or 0)
+
+    def release_running(self, worker_prefix: str, message: str) -> list[JobRecord]:
+        """Give back to the queue every running job whose worker id starts with
+        ``worker_prefix`` (the tasks of a previous service run, which can no
+        longer report to anyone). The attempts are not counted."""
+        with self._read() as s:
+            rows = s.execute(
+                select(Job.id, Job.worker_id).where(
+                    Job.status == RUNNING, Job.worker_id.startswith(worker_prefix)
+                )
+            ).all()
+        released = [
+            job_id for job_id, worker_id in rows if self.release(job_id, worker_id, message)
+        ]
+        return [r for r in (self.get(job_id) for job_id in released) if r is not None]
+
+
+#: Message prefix of a job that waits for (or is in) the engine's compilation.
+COMPILING_PREFIX = "compiling: "
+COMPILING_MESSAGE = (
+    COMPILING_PREFIX + "queued; the workers are compiling the engine (the first start after "
+    "an install takes about 10 s, later starts load numba's cache)"
+)

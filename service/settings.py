@@ -36,7 +36,14 @@ class Settings(BaseSettings):
 
     executor: Literal["local", "dask"] = Field("local", description="who runs the jobs")
     dask_scheduler: str | None = Field(
-        None, description="Dask scheduler address (executor=dask); none: a LocalCluster"
+        None,
+        description="Dask scheduler address, e.g. tcp://head:8786 (executor=dask); "
+        "none: a LocalCluster of `workers` processes",
+    )
+    warmup: str = Field(
+        "floclab.engine.runner:warm_up",
+        description="'module:function' every worker runs before it takes work: it "
+        "compiles the engine (or loads numba's cache); empty: none",
     )
     workers: int = Field(
         default_factory=_default_workers, ge=0, description="local worker processes"

@@ -25,6 +25,15 @@ Why it is built this way:
 Each worker publishes the id of the job it runs in a small shared array, so
 the parent can report "worker pid -> job" (:meth:`WorkerPool.workers`, used
 by /health and the tests) without asking the workers.
+
+**No silent first-run stall.** A worker runs ``settings.warmup`` (the
+engine's :func:`floclab.engine.runner.warm_up`: compiles every kernel, about
+10 s after a fresh install, or loads numba's on-disk cache, about 0.35 s)
+*before* it claims its first job, and publishes when it is ready. While no
+worker is ready, the supervisor marks the queued jobs "compiling"
+(:meth:`JobStore.mark_compiling`: status stays ``accepted``, the message
+starts with ``compiling:``, and the API's statusInfo carries
+``compiling: true``), so a job that must wait says why.
 """
 
 from __future__ import annotations
@@ -191,7 +200,28 @@ def json_safe(value):
     return clean(json.loads(json.dumps(value, default=default)))
 
 
-def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -> None:
+def warm_up(spec: str) -> float | None:
+    """Run the warm-up ``'module:function'`` (compile or load the engine's kernels).
+
+    Returns its seconds, or None when there is none. A failing warm-up is
+    logged, not fatal: the jobs then fail with the engine's own error.
+    """
+    if not spec:
+        return None
+    import importlib
+
+    module, _, name = spec.partition(":")
+    t0 = time.perf_counter()
+    try:
+        getattr(importlib.import_module(module), name or "warm_up")()
+    except Exception:
+        log.exception("warm-up %s failed", spec)
+    seconds = time.perf_counter() - t0
+    log.info("warm-up %s took %.2f s", spec, seconds)
+    return seconds
+
+
+def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown, ready=None) -> None:
     """Entry point of a worker process (spawned; everything it needs is passed in)."""
     # Ctrl-C in a terminal reaches the whole process group: let the parent
     # decide; SIGTERM asks for a clean stop.
@@ -216,6 +246,9 @@ def _worker_main(settings_dict: dict, worker_id: str, current, wake, shutdown) -
 
     stopping = _Either()
     _watch_parent(stop_local)
+    warm_up(settings.warmup)  # before the first claim: no job waits on a compiler
+    if ready is not None:
+        ready.value = 1
     try:
         while not stopping.is_set():
             try:
@@ -267,6 +300,7 @@ class _Slot:
     worker_id: str = ""
     process: mp.process.BaseProcess | None = None
     current: object = None  # shared char array: the job being run
+    ready: object = None  # shared flag: the worker finished its warm-up
     unowned_since: float | None = None
     restarts: int = 0
     backoff: float = 0.0  # seconds to wait before the next restart
@@ -295,6 +329,7 @@ class WorkerPool:
         self._lock = threading.Lock()
         self._supervisor: threading.Thread | None = None
         self._stopping = threading.Event()
+        self._compiling_marked = False
         self.pool_id = uuid.uuid4().hex[:8]
 
     # ------------------------------------------------------------ lifecycle
@@ -315,6 +350,7 @@ class WorkerPool:
     def _spawn(self, slot: _Slot) -> None:
         slot.worker_id = f"{os.uname().nodename}:{self.pool_id}:{slot.index}:{uuid.uuid4().hex[:6]}"
         slot.current = self._ctx.Array(ctypes.c_char, _JOB_ID_BYTES, lock=False)
+        slot.ready = self._ctx.Value(ctypes.c_byte, 0, lock=False)
         slot.unowned_since = None
         slot.started = time.monotonic()
         slot.process = self._ctx.Process(
@@ -325,6 +361,7 @@ class WorkerPool:
                 slot.current,
                 self._wake,
                 self._shutdown,
+                slot.ready,
             ),
             name=f"floclab-worker-{slot.index}",
             daemon=True,
@@ -368,7 +405,11 @@ class WorkerPool:
 
     # -------------------------------------------------------------- status
     def workers(self) -> list[dict]:
-        """[{index, worker_id, pid, alive, job_id, restarts}] of the workers."""
+        """[{index, worker_id, pid, alive, ready, job_id, restarts}] of the workers.
+
+        ``ready``: the worker finished its warm-up (compiled or loaded the
+        engine) and takes jobs.
+        """
         with self._lock:
             return [
                 {
@@ -376,6 +417,7 @@ class WorkerPool:
                     "worker_id": s.worker_id,
                     "pid": s.process.pid if s.process else None,
                     "alive": bool(s.process and s.process.is_alive()),
+                    "ready": bool(s.ready is not None and s.ready.value),
                     "job_id": _read(s.current) or None,
                     "restarts": s.restarts,
                 }
@@ -399,7 +441,8 @@ class WorkerPool:
                 log.exception("supervisor pass failed")
 
     def supervise_once(self) -> None:
-        """One pass: requeue expired leases, kill stuck workers, restart dead ones."""
+        """One pass: requeue expired leases, kill stuck workers, restart dead ones,
+        show the queue as compiling while no worker is ready."""
         self.store.requeue_expired()
         now = time.monotonic()
         with self._lock:
@@ -411,6 +454,14 @@ class WorkerPool:
                     self._restart_dead(slot, now)
                     continue
                 self._check_owned(slot, now)
+        self._mark_compiling()
+
+    def _mark_compiling(self) -> None:
+        alive = [w for w in self.workers() if w["alive"]]
+        compiling = bool(alive) and not any(w["ready"] for w in alive)
+        if compiling or self._compiling_marked:  # re-marked each pass: new jobs too
+            self.store.mark_compiling(compiling)
+        self._compiling_marked = compiling
 
     def _restart_dead(self, slot: _Slot, now: float) -> None:
         """Restart a dead worker; back off when it dies without a job.

@@ -15,7 +15,7 @@ from pydantic import BaseModel
 
 from .. import html, problems
 from ..processes import PROCESSES
-from ..queue import Cursor, JobRecord
+from ..queue import COMPILING_PREFIX, Cursor, JobRecord
 from ..settings import Settings
 from ..storage import existing_trajectory_path, plots_dir
 from . import plots
@@ -50,6 +50,7 @@ def status_info(job: JobRecord) -> StatusInfo:
         updated=job.updated,
         parentID=job.parent_id,
         attempts=job.attempts,
+        compiling=bool(job.message and job.message.startswith(COMPILING_PREFIX)),
         links=job_links(job),
     )
 

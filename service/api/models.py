@@ -129,6 +129,11 @@ class StatusInfo(Document):
     attempts: int | None = Field(
         None, description="runs started so far (a dead worker's job is re-run)"
     )
+    compiling: bool = Field(
+        False,
+        description="the job waits for the engine to compile (a fresh install's first "
+        "start, about 10 s): status stays accepted (queued) or running, the message says so",
+    )
     links: list[Link]
 
 

@@ -1,83 +1,390 @@
-"""The Dask executor: the same job lifecycle with Dask tasks instead of local processes.
+"""The Dask executor against real Dask worker processes over TCP on 127.0.0.1.
 
-An in-process LocalCluster (threads) keeps it fast; the tasks run the local
-workers' run_one, so leases, heartbeats and cancellation are the same.
+The module starts a ``dask scheduler`` and a ``dask worker --nworkers 2
+--nthreads 1`` (two worker processes under their nannies) as subprocesses,
+with ``dask_audit`` preloaded in the workers: an audit hook that records
+every SQLite connection and every opened file named "...sqlite...". Each
+test gets its own database and DaskExecutor (connected to that scheduler);
+the service-restart test starts ``floclab serve --executor dask`` (a
+LocalCluster of its own) twice. Scenes are tiny; every wait is bounded.
 """
 
 from __future__ import annotations
 
+import os
+import signal
+import socket
+import sqlite3
+import subprocess
+import sys
 import time
+from pathlib import Path
+from types import SimpleNamespace
 
+import h5py
+import numpy as np
 import pytest
 
 distributed = pytest.importorskip("distributed")
 
 from floclab.service import db  # noqa: E402
-from floclab.service.executors import DaskExecutor, make_executor  # noqa: E402
+from floclab.service.api.jobs import status_info  # noqa: E402
+from floclab.service.dask_executor import DaskExecutor  # noqa: E402
+from floclab.service.executors import make_executor  # noqa: E402
 from floclab.service.queue import JobStore  # noqa: E402
+from floclab.service.workers import run_one  # noqa: E402
 from test_workers import finished, make_settings, wait_for  # noqa: E402  (registers test-sleep)
+
+HERE = Path(__file__).resolve().parent
+SWEEP = {"base": {"N": 6, "t_end": 1.5}, "grid": {"Co": [5e-4, 4e-3]}, "seeds": [1, 2]}
+#: seconds-long jobs of tiny size (many sub-steps per contact), to act on mid-run
+SLOW_SCENE = {"N": 8, "t_end": 3.0, "substeps": 3000, "seed": 3}
+
+
+def _env() -> dict[str, str]:
+    path = [str(HERE)] + ([os.environ["PYTHONPATH"]] if os.environ.get("PYTHONPATH") else [])
+    return {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for proc in reversed(procs):
+        if proc.poll() is None:
+            proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dask-cluster")
+    scheduler_file = root / "scheduler.json"
+    log = open(root / "cluster.log", "ab")
+    procs: list[subprocess.Popen] = []
+
+    def spawn(*args: str) -> None:
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, "-m", *args], env=_env(), cwd=root, stdout=log, stderr=log
+            )
+        )
+
+    try:
+        spawn(
+            "distributed.cli.dask_scheduler",
+            *("--host", "127.0.0.1", "--port", "0", "--no-dashboard"),
+            *("--scheduler-file", str(scheduler_file)),
+        )
+        wait_for(lambda: scheduler_file.exists() and scheduler_file.stat().st_size, 60, "sched")
+        spawn(
+            "distributed.cli.dask_worker",
+            *("--scheduler-file", str(scheduler_file), "--host", "127.0.0.1"),
+            *("--nworkers", "2", "--nthreads", "1", "--no-dashboard"),
+            *("--preload", "dask_audit", "--local-directory", str(root / "work")),
+        )
+        client = distributed.Client(scheduler_file=str(scheduler_file), timeout=30)
+        client.wait_for_workers(2, timeout=120)
+        yield SimpleNamespace(client=client, address=client.scheduler.address, root=root)
+        client.close()
+    finally:
+        _stop(procs)
+        log.close()
 
 
 @pytest.fixture()
-def dask_service(tmp_path):
-    settings = make_settings(tmp_path, executor="dask", workers=2)
+def dask_service(tmp_path, cluster):
+    """A new database and a DaskExecutor on the module's cluster."""
+    settings = make_settings(tmp_path, executor="dask", dask_scheduler=cluster.address)
     db.migrate(settings.database_url)
     store = JobStore.from_settings(settings)
-    cluster = distributed.LocalCluster(
-        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
-    )
-    client = distributed.Client(cluster)
-    executor = DaskExecutor(settings, store, client=client).start()
-    yield executor, store
-    executor.shutdown(timeout=5)
-    client.close()
-    cluster.close()
+    cluster.client.wait_for_workers(2, timeout=120)  # after a restart test too
+    executor = DaskExecutor(settings, store, client=cluster.client).start()
+    wait_for(lambda: len(ready_workers(executor)) == 2, 60, "two warm workers")
+    yield SimpleNamespace(executor=executor, store=store, settings=settings, client=cluster.client)
+    executor.shutdown(timeout=10)
     store.close()
 
 
-def test_make_executor_picks_dask(tmp_path):
-    settings = make_settings(tmp_path, executor="dask")
+def ready_workers(executor) -> list[dict]:
+    return [w for w in executor.info()["workers"] if w["ready"]]
+
+
+def task_of(executor, job_id: str) -> dict | None:
+    task = executor.info()["tasks"].get(job_id)
+    return task if task and task["pid"] else None
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def datasets(path: Path) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+
+    def visit(name: str, obj) -> None:  # a non-None return would end the walk
+        if isinstance(obj, h5py.Dataset):
+            out[name] = obj[()]
+
+    with h5py.File(path, "r") as f:
+        f.visititems(visit)
+    return out
+
+
+def comparable(outputs: dict) -> dict:
+    """Outputs without the wall-clock figures (which differ from run to run)."""
+    stats = {k: v for k, v in outputs["stats"].items() if "second" not in k}
+    return {**outputs, "stats": stats}
+
+
+# ---------------------------------------------------------------- the tests
+def test_the_embedded_default_never_imports_dask(tmp_path):
+    code = f"""
+import sys
+from fastapi.testclient import TestClient
+from floclab.service.app import create_app
+from floclab.service.cli import build_parser
+from floclab.service.settings import Settings
+build_parser()
+settings = Settings(data_dir={str(tmp_path)!r}, workers=1, warmup="")
+with TestClient(create_app(settings)) as http:
+    assert http.get("/health").status_code in (200, 503)
+    job = http.post("/processes/predict/execution", json={{"inputs": {{"St": 0.1, "Co": 5e-4, "D": 0.1, "phi": 0.05}}}})
+loaded = sorted(m for m in sys.modules if m.split(".")[0] in ("dask", "distributed"))
+print("LOADED", loaded)
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "LOADED []" in out.stdout, out.stdout
+
+
+def test_serve_flags_and_environment_select_dask(tmp_path, monkeypatch):
+    from floclab.service.cli import build_parser, serve_overrides
+    from floclab.service.settings import Settings
+
+    args = build_parser().parse_args(["serve", "--scheduler", "tcp://127.0.0.1:8786"])
+    settings = Settings(data_dir=tmp_path, **serve_overrides(args))
+    assert settings.executor == "dask" and settings.dask_scheduler == "tcp://127.0.0.1:8786"
+    args = build_parser().parse_args(["serve", "--executor", "dask", "--workers", "3"])
+    assert serve_overrides(args) == {"executor": "dask", "workers": 3}
+    monkeypatch.setenv("FLOCLAB_EXECUTOR", "dask")
+    monkeypatch.setenv("FLOCLAB_DASK_SCHEDULER", "tcp://10.0.0.1:8786")
+    settings = Settings(data_dir=tmp_path)
+    assert (settings.executor, settings.dask_scheduler) == ("dask", "tcp://10.0.0.1:8786")
     assert isinstance(make_executor(settings, None), DaskExecutor)
 
 
-def test_jobs_run_as_dask_tasks(dask_service):
-    executor, store = dask_service
-    ids = [executor.submit("test-sleep", {"seconds": 0.2, "tag": str(i)})[0].id for i in range(4)]
-    jobs = [wait_for(lambda i=i: finished(store, i), 60, "dask jobs") for i in ids]
-    assert [j.status for j in jobs] == ["successful"] * 4
-    assert all(j.worker_id.startswith("dask:") and j.attempts == 1 for j in jobs)
-    info = executor.info()
-    assert info["kind"] == "dask" and len(info["workers"]) == 1
+def test_a_sweep_on_dask_equals_the_local_workers_bit_for_bit(dask_service, tmp_path):
+    executor, store, client = dask_service.executor, dask_service.store, dask_service.client
+    parent, _ = executor.submit("sweep", SWEEP)
+    done = wait_for(lambda: finished(store, parent.id), 120, "the sweep")
+    assert done.status == "successful", done.message
+    runs = store.children(parent.id)
+    assert len(runs) == 4 and all(r.status == "successful" for r in runs), [r.message for r in runs]
+    assert all(r.attempts == 1 and r.worker_id.startswith("dask:") for r in runs)
+    assert all(r.progress == 100.0 for r in runs)
+
+    # the same scenes through the local workers' code path, on another database
+    local = tmp_path / "local"
+    settings = make_settings(local)
+    db.migrate(settings.database_url)
+    local_store = JobStore.from_settings(settings)
+    try:
+        for run in runs:
+            job, _ = local_store.submit("simulate", run.inputs)
+            claimed = local_store.claim("local-worker")
+            assert run_one(local_store, claimed, "local-worker", settings) == "successful"
+            mine = local_store.get(job.id)
+            assert comparable(mine.outputs)["summary"] == comparable(run.outputs)["summary"]
+            assert comparable(mine.outputs)["stats"] == comparable(run.outputs)["stats"]
+            a = datasets(tmp_path / run.outputs["trajectory"])
+            b = datasets(local / mine.outputs["trajectory"])
+            assert a.keys() == b.keys() and len(a) > 5
+            for name in a:
+                assert np.array_equal(a[name], b[name]), name  # bitwise, not approximately
+    finally:
+        local_store.close()
+
+    # no Dask worker ever opened the database; the audit hook does see a SQLite file
+    events = client.run(__import__("dask_audit").events)
+    assert len(events) == 2
+    assert not [e for evs in events.values() for e in evs if "floclab.sqlite" in e[1]], events
+    decoy = str(tmp_path / "decoy.sqlite")
+    client.run(lambda: sqlite3.connect(decoy).close())
+    events = client.run(__import__("dask_audit").events)
+    assert all(("sqlite3.connect", decoy) in evs for evs in events.values())
 
 
-def test_dismiss_stops_a_dask_task_and_failures_are_reported(dask_service):
-    executor, store = dask_service
+def test_progress_and_the_open_files_of_a_running_task(dask_service):
+    executor, store, client = dask_service.executor, dask_service.store, dask_service.client
+    job, _ = executor.submit("simulate", SLOW_SCENE)
+    task = wait_for(lambda: task_of(executor, job.id), 60, "the task to start")
+    seen = wait_for(lambda: (j := store.get(job.id)).progress > 0 and j, 60, "progress")
+    assert seen.status == "running" and seen.message.startswith("t = ")
+    files = client.run(__import__("dask_audit").open_files, workers=[task["worker"]])
+    assert files and not [f for f in files[task["worker"]] if "sqlite" in f], files
+    done = wait_for(lambda: finished(store, job.id), 120, "the slow run")
+    assert done.status == "successful", done.message
+
+
+def test_dismissal_stops_a_task_and_restarts_the_worker_of_a_stuck_one(dask_service):
+    executor, store = dask_service.executor, dask_service.store
     long, _ = executor.submit("test-sleep", {"seconds": 60})
-    wait_for(lambda: store.get(long.id).status == "running", 60, "the long job")
+    wait_for(lambda: task_of(executor, long.id), 60, "the long job")
     t0 = time.monotonic()
     executor.cancel(long.id)
-    wait_for(lambda: long.id not in executor.info()["jobs"], 10, "the task to stop")
-    assert time.monotonic() - t0 < 8
+    wait_for(lambda: long.id not in executor.info()["jobs"], 15, "the task to stop")
+    assert time.monotonic() - t0 < 10
     assert store.get(long.id).status == "dismissed"
+    assert executor.info()["restarts"] == 0  # it stopped by itself
+
+    stuck, _ = executor.submit("test-sleep", {"seconds": 60, "ignore_stop": True})
+    pid = wait_for(lambda: task_of(executor, stuck.id), 60, "the stuck job")["pid"]
+    executor.cancel(stuck.id)
+    wait_for(lambda: not alive(pid), 45, "the stuck worker's restart")
+    assert executor.info()["restarts"] == 1
+    assert store.get(stuck.id).status == "dismissed"
+    after, _ = executor.submit("test-sleep", {"seconds": 0.1})
+    assert wait_for(lambda: finished(store, after.id), 90, "a job after it").status == "successful"
+
+
+def test_kill_9_of_a_dask_worker_mid_run_ends_in_a_retried_success(dask_service):
+    executor, store = dask_service.executor, dask_service.store
+    job, _ = executor.submit("test-sleep", {"seconds": 3.0})
+    pid = wait_for(lambda: task_of(executor, job.id), 60, "the job to start")["pid"]
+    os.kill(pid, signal.SIGKILL)
+    done = wait_for(lambda: finished(store, job.id), 120, "the retried job")
+    assert done.status == "successful", done.message
+    assert done.attempts == 2 and done.outputs["pid"] != pid
+
+
+def test_a_failing_process_fails_its_job(dask_service):
+    executor, store = dask_service.executor, dask_service.store
     bad, _ = executor.submit("test-sleep", {"fail": "overlap beyond the bound"})
     done = wait_for(lambda: finished(store, bad.id), 60, "the failing job")
     assert done.status == "failed" and "overlap beyond the bound" in done.message
+    assert done.attempts == 1
 
 
-def test_shutdown_releases_running_dask_jobs(tmp_path):
-    settings = make_settings(tmp_path, executor="dask", workers=1)
+def test_shutdown_keeps_a_task_that_finishes_and_releases_one_that_stops(tmp_path, cluster):
+    settings = make_settings(tmp_path, executor="dask", dask_scheduler=cluster.address)
     db.migrate(settings.database_url)
     store = JobStore.from_settings(settings)
-    with (
-        distributed.LocalCluster(
-            n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
-        ) as cluster,
-        distributed.Client(cluster) as client,
-    ):
-        executor = DaskExecutor(settings, store, client=client).start()
-        job, _ = executor.submit("test-sleep", {"seconds": 60})
-        wait_for(lambda: store.get(job.id).status == "running", 60, "the job")
-        executor.shutdown(timeout=5)
-    back = store.get(job.id)
-    assert back.status == "accepted" and back.attempts == 0
+    executor = DaskExecutor(settings, store, client=cluster.client).start()
+    try:
+        finishing, _ = executor.submit("test-sleep", {"seconds": 2.0, "ignore_stop": True})
+        stopping, _ = executor.submit("test-sleep", {"seconds": 60})
+        for job in (finishing, stopping):
+            wait_for(lambda j=job: task_of(executor, j.id), 60, "both jobs to run")
+    finally:
+        executor.shutdown(timeout=15)
+    kept, back = store.get(finishing.id), store.get(stopping.id)
+    assert kept.status == "successful" and kept.outputs["slept"] == 2.0, kept.message
+    assert back.status == "accepted" and back.attempts == 0, back.message
     store.close()
+
+
+def test_queued_jobs_show_compiling_while_the_workers_warm_up(tmp_path, cluster):
+    settings = make_settings(
+        tmp_path, executor="dask", dask_scheduler=cluster.address, warmup="dask_audit:slow_warmup"
+    )
+    db.migrate(settings.database_url)
+    store = JobStore.from_settings(settings)
+    job, _ = store.submit("test-sleep", {"seconds": 0.1})
+    executor = DaskExecutor(settings, store, client=cluster.client).start()
+    try:
+        waiting = wait_for(
+            lambda: (j := store.get(job.id)).message.startswith("compiling") and j, 10, "the mark"
+        )
+        assert waiting.status == "accepted" and status_info(waiting).compiling
+        assert status_info(waiting).model_dump(mode="json")["status"] == "accepted"
+        done = wait_for(lambda: finished(store, job.id), 60, "the job after the warm-up")
+        assert done.status == "successful" and not status_info(done).compiling
+    finally:
+        executor.shutdown(timeout=10)
+        store.close()
+
+
+# --------------------------------------------------- the service, killed and restarted
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _serve(data: Path, port: int, log: Path) -> subprocess.Popen:
+    env = {
+        **_env(),
+        "FLOCLAB_HEARTBEAT_SECONDS": "0.3",
+        "FLOCLAB_LEASE_SECONDS": "5",
+        "FLOCLAB_SUPERVISOR_SECONDS": "0.25",
+    }
+    env.pop("FLOCLAB_API_TOKEN", None)
+    cmd = [sys.executable, "-m", "floclab.service.cli", "serve", "--executor", "dask"]
+    cmd += ["--workers", "2", "--data-dir", str(data), "--port", str(port)]
+    with log.open("ab") as out:
+        return subprocess.Popen(cmd + ["--log-level", "warning"], env=env, stdout=out, stderr=out)
+
+
+def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing(tmp_path):
+    from floclab.service.client import Client
+
+    data, log = tmp_path / "data", tmp_path / "serve.log"
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    base = {"N": 8, "t_end": 3.0, "substeps": 400}
+    sweep = {"base": base, "grid": {"Co": [5e-4, 1e-3, 2e-3]}, "seeds": [1, 2]}
+    procs = [_serve(data, port, log)]
+    try:
+        with Client(url, timeout=10) as http:
+            health = wait_for(lambda: _health(http, 2), 120, "the first server")
+            parent = http.submit("sweep", sweep)["jobID"]
+
+            def some_done():
+                runs = http.jobs(parent=parent, limit=100)["jobs"]
+                done = [r for r in runs if r["status"] == "successful"]
+                return len(done) >= 2 and len(done) < len(runs) and runs
+
+            runs = wait_for(some_done, 180, "two runs of six")
+            before = {r["jobID"]: r for r in runs if r["status"] == "successful"}
+            stamps = {j: (data / "trajectories" / f"{j}.h5").stat().st_mtime_ns for j in before}
+            procs[0].send_signal(signal.SIGKILL)
+            procs[0].wait(10)
+            pids = health["workers"]["pids"]
+            wait_for(lambda: not any(alive(p) for p in pids), 30, "its Dask workers to exit")
+
+            procs.append(_serve(data, port, log))
+            wait_for(lambda: _health(http, 2), 120, "the restarted server")
+            end = wait_for(
+                lambda: (j := http.job(parent))["status"] in ("successful", "failed") and j,
+                180,
+                "the sweep",
+            )
+            assert end["status"] == "successful", end
+            after = {r["jobID"]: r for r in http.jobs(parent=parent, limit=100)["jobs"]}
+            assert len(after) == 6 and all(r["status"] == "successful" for r in after.values())
+            for job_id, run in before.items():  # finished before the kill: untouched
+                assert after[job_id]["finished"] == run["finished"]
+                assert after[job_id]["attempts"] == run["attempts"] == 1
+                assert (data / "trajectories" / f"{job_id}.h5").stat().st_mtime_ns == stamps[job_id]
+            for job_id in after:
+                assert (data / "trajectories" / f"{job_id}.h5").is_file()
+    finally:
+        _stop(procs)
+    assert "Traceback" not in log.read_text(), log.read_text()[-3000:]
+
+
+def _health(http, workers: int):
+    try:
+        health = http.health()
+    except Exception:  # not listening yet
+        return None
+    return health if health["workers"]["alive"] == workers else None
