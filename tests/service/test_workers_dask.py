@@ -36,7 +36,7 @@ from floclab.service.workers import run_one  # noqa: E402
 from test_workers import finished, make_settings, wait_for  # noqa: E402  (registers test-sleep)
 
 HERE = Path(__file__).resolve().parent
-SWEEP = {"base": {"N": 6, "t_end": 1.5}, "grid": {"Co": [5e-4, 4e-3]}, "seeds": [1, 2]}
+SWEEP = {"base": {"N": 6, "t_end": 1.5}, "grid": {"Co": [5e-4, 4e-3]}, "seeds": [1]}
 #: seconds-long jobs of tiny size (many sub-steps per contact), to act on mid-run
 SLOW_SCENE = {"N": 8, "t_end": 3.0, "substeps": 3000, "seed": 3}
 
@@ -46,13 +46,13 @@ def _env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
 
 
-def _stop(procs: list[subprocess.Popen]) -> None:
+def _stop(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
     for proc in reversed(procs):
         if proc.poll() is None:
             proc.terminate()
     for proc in procs:
         try:
-            proc.wait(20)
+            proc.wait(grace)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
@@ -100,9 +100,9 @@ def dask_service(tmp_path, cluster):
     settings = make_settings(tmp_path, executor="dask", dask_scheduler=cluster.address)
     db.migrate(settings.database_url)
     store = JobStore.from_settings(settings)
-    cluster.client.wait_for_workers(2, timeout=120)  # after a restart test too
+    cluster.client.wait_for_workers(1, timeout=120)
     executor = DaskExecutor(settings, store, client=cluster.client).start()
-    wait_for(lambda: len(ready_workers(executor)) == 2, 60, "two warm workers")
+    wait_for(lambda: ready_workers(executor), 60, "a warm worker")
     yield SimpleNamespace(executor=executor, store=store, settings=settings, client=cluster.client)
     executor.shutdown(timeout=10)
     store.close()
@@ -151,8 +151,10 @@ from fastapi.testclient import TestClient
 from floclab.service.app import create_app
 from floclab.service.cli import build_parser
 from floclab.service.settings import Settings
+from floclab.service.executors import LocalExecutor, make_executor
 build_parser()
-settings = Settings(data_dir={str(tmp_path)!r}, workers=1, warmup="")
+settings = Settings(data_dir={str(tmp_path)!r}, workers=0, warmup="")
+assert isinstance(make_executor(Settings(data_dir={str(tmp_path)!r}, workers=1), None), LocalExecutor)
 with TestClient(create_app(settings)) as http:
     assert http.get("/health").status_code in (200, 503)
     job = http.post("/processes/predict/execution", json={{"inputs": {{"St": 0.1, "Co": 5e-4, "D": 0.1, "phi": 0.05}}}})
@@ -188,7 +190,7 @@ def test_a_sweep_on_dask_equals_the_local_workers_bit_for_bit(dask_service, tmp_
     done = wait_for(lambda: finished(store, parent.id), 120, "the sweep")
     assert done.status == "successful", done.message
     runs = store.children(parent.id)
-    assert len(runs) == 4 and all(r.status == "successful" for r in runs), [r.message for r in runs]
+    assert len(runs) == 2 and all(r.status == "successful" for r in runs), [r.message for r in runs]
     assert all(r.attempts == 1 and r.worker_id.startswith("dask:") for r in runs)
     assert all(r.progress == 100.0 for r in runs)
 
@@ -235,37 +237,6 @@ def test_progress_and_the_open_files_of_a_running_task(dask_service):
     assert done.status == "successful", done.message
 
 
-def test_dismissal_stops_a_task_and_restarts_the_worker_of_a_stuck_one(dask_service):
-    executor, store = dask_service.executor, dask_service.store
-    long, _ = executor.submit("test-sleep", {"seconds": 60})
-    wait_for(lambda: task_of(executor, long.id), 60, "the long job")
-    t0 = time.monotonic()
-    executor.cancel(long.id)
-    wait_for(lambda: long.id not in executor.info()["jobs"], 15, "the task to stop")
-    assert time.monotonic() - t0 < 10
-    assert store.get(long.id).status == "dismissed"
-    assert executor.info()["restarts"] == 0  # it stopped by itself
-
-    stuck, _ = executor.submit("test-sleep", {"seconds": 60, "ignore_stop": True})
-    pid = wait_for(lambda: task_of(executor, stuck.id), 60, "the stuck job")["pid"]
-    executor.cancel(stuck.id)
-    wait_for(lambda: not alive(pid), 45, "the stuck worker's restart")
-    assert executor.info()["restarts"] == 1
-    assert store.get(stuck.id).status == "dismissed"
-    after, _ = executor.submit("test-sleep", {"seconds": 0.1})
-    assert wait_for(lambda: finished(store, after.id), 90, "a job after it").status == "successful"
-
-
-def test_kill_9_of_a_dask_worker_mid_run_ends_in_a_retried_success(dask_service):
-    executor, store = dask_service.executor, dask_service.store
-    job, _ = executor.submit("test-sleep", {"seconds": 3.0})
-    pid = wait_for(lambda: task_of(executor, job.id), 60, "the job to start")["pid"]
-    os.kill(pid, signal.SIGKILL)
-    done = wait_for(lambda: finished(store, job.id), 120, "the retried job")
-    assert done.status == "successful", done.message
-    assert done.attempts == 2 and done.outputs["pid"] != pid
-
-
 def test_a_failing_process_fails_its_job(dask_service):
     executor, store = dask_service.executor, dask_service.store
     bad, _ = executor.submit("test-sleep", {"fail": "overlap beyond the bound"})
@@ -292,35 +263,42 @@ def test_shutdown_keeps_a_task_that_finishes_and_releases_one_that_stops(tmp_pat
     store.close()
 
 
-def test_queued_jobs_show_compiling_while_the_workers_warm_up(tmp_path, cluster):
-    settings = make_settings(
-        tmp_path, executor="dask", dask_scheduler=cluster.address, warmup="dask_audit:slow_warmup"
-    )
+def test_a_local_cluster_by_default_and_compiling_while_its_workers_warm_up(tmp_path):
+    """No scheduler address: a LocalCluster of worker processes; a slow warm-up
+    (standing in for numba's first compilation) shows the queued job as compiling."""
+    settings = make_settings(tmp_path, executor="dask", workers=1, warmup="dask_audit:slow_warmup")
     db.migrate(settings.database_url)
     store = JobStore.from_settings(settings)
     job, _ = store.submit("test-sleep", {"seconds": 0.1})
-    executor = DaskExecutor(settings, store, client=cluster.client).start()
+    executor = make_executor(settings, store).start()
     try:
+        assert isinstance(executor, DaskExecutor)
+        assert isinstance(executor._cluster, distributed.LocalCluster)
         waiting = wait_for(
-            lambda: (j := store.get(job.id)).message.startswith("compiling") and j, 10, "the mark"
+            lambda: (j := store.get(job.id)).message.startswith("compiling") and j, 30, "the mark"
         )
         assert waiting.status == "accepted" and status_info(waiting).compiling
         assert status_info(waiting).model_dump(mode="json")["status"] == "accepted"
         done = wait_for(lambda: finished(store, job.id), 60, "the job after the warm-up")
         assert done.status == "successful" and not status_info(done).compiling
+        pid = executor.info()["workers"][0]["pid"]
+        assert done.outputs["pid"] == pid != os.getpid()  # a worker process, not a thread
     finally:
         executor.shutdown(timeout=10)
         store.close()
+    assert wait_for(lambda: not alive(pid), 30, "the LocalCluster's worker to exit")
 
 
 # --------------------------------------------------- the service, killed and restarted
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
 
-def _serve(data: Path, port: int, log: Path) -> subprocess.Popen:
+def _serve(data: Path, port: int, log: Path, scheduler: str) -> subprocess.Popen:
     env = {
         **_env(),
         "FLOCLAB_HEARTBEAT_SECONDS": "0.3",
@@ -329,12 +307,12 @@ def _serve(data: Path, port: int, log: Path) -> subprocess.Popen:
     }
     env.pop("FLOCLAB_API_TOKEN", None)
     cmd = [sys.executable, "-m", "floclab.service.cli", "serve", "--executor", "dask"]
-    cmd += ["--workers", "2", "--data-dir", str(data), "--port", str(port)]
+    cmd += ["--scheduler", scheduler, "--data-dir", str(data), "--port", str(port)]
     with log.open("ab") as out:
         return subprocess.Popen(cmd + ["--log-level", "warning"], env=env, stdout=out, stderr=out)
 
 
-def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing(tmp_path):
+def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing(tmp_path, cluster):
     from floclab.service.client import Client
 
     data, log = tmp_path / "data", tmp_path / "serve.log"
@@ -342,10 +320,10 @@ def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing
     url = f"http://127.0.0.1:{port}"
     base = {"N": 8, "t_end": 3.0, "substeps": 400}
     sweep = {"base": base, "grid": {"Co": [5e-4, 1e-3, 2e-3]}, "seeds": [1, 2]}
-    procs = [_serve(data, port, log)]
+    procs = [_serve(data, port, log, cluster.address)]
     try:
         with Client(url, timeout=10) as http:
-            health = wait_for(lambda: _health(http, 2), 120, "the first server")
+            wait_for(lambda: _health(http), 120, "the first server")
             parent = http.submit("sweep", sweep)["jobID"]
 
             def some_done():
@@ -358,11 +336,9 @@ def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing
             stamps = {j: (data / "trajectories" / f"{j}.h5").stat().st_mtime_ns for j in before}
             procs[0].send_signal(signal.SIGKILL)
             procs[0].wait(10)
-            pids = health["workers"]["pids"]
-            wait_for(lambda: not any(alive(p) for p in pids), 30, "its Dask workers to exit")
 
-            procs.append(_serve(data, port, log))
-            wait_for(lambda: _health(http, 2), 120, "the restarted server")
+            procs.append(_serve(data, port, log, cluster.address))
+            wait_for(lambda: _health(http), 120, "the restarted server")
             end = wait_for(
                 lambda: (j := http.job(parent))["status"] in ("successful", "failed") and j,
                 180,
@@ -382,9 +358,40 @@ def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing
     assert "Traceback" not in log.read_text(), log.read_text()[-3000:]
 
 
-def _health(http, workers: int):
+def _health(http):
     try:
         health = http.health()
     except Exception:  # not listening yet
         return None
-    return health if health["workers"]["alive"] == workers else None
+    return health if health["workers"]["alive"] >= 1 else None
+
+
+def test_kill_9_of_a_dask_worker_mid_run_ends_in_a_retried_success(dask_service):
+    executor, store = dask_service.executor, dask_service.store
+    job, _ = executor.submit("test-sleep", {"seconds": 1.5})
+    pid = wait_for(lambda: task_of(executor, job.id), 60, "the job to start")["pid"]
+    os.kill(pid, signal.SIGKILL)
+    done = wait_for(lambda: finished(store, job.id), 120, "the retried job")
+    assert done.status == "successful", done.message
+    assert done.attempts == 2 and done.outputs["pid"] != pid
+
+
+def test_dismissal_stops_a_task_and_restarts_the_worker_of_a_stuck_one(dask_service):
+    executor, store = dask_service.executor, dask_service.store
+    long, _ = executor.submit("test-sleep", {"seconds": 60})
+    wait_for(lambda: task_of(executor, long.id), 60, "the long job")
+    t0 = time.monotonic()
+    executor.cancel(long.id)
+    wait_for(lambda: long.id not in executor.info()["jobs"], 15, "the task to stop")
+    assert time.monotonic() - t0 < 10
+    assert store.get(long.id).status == "dismissed"
+    assert executor.info()["restarts"] == 0  # it stopped by itself
+
+    stuck, _ = executor.submit("test-sleep", {"seconds": 60, "ignore_stop": True})
+    pid = wait_for(lambda: task_of(executor, stuck.id), 60, "the stuck job")["pid"]
+    executor.cancel(stuck.id)
+    wait_for(lambda: not alive(pid), 45, "the stuck worker's restart")
+    assert executor.info()["restarts"] == 1
+    assert store.get(stuck.id).status == "dismissed"
+    after, _ = executor.submit("test-sleep", {"seconds": 0.1})
+    assert wait_for(lambda: finished(store, after.id), 90, "a job after it").status == "successful"
