@@ -77,3 +77,28 @@ def test_mark_compiling_touches_only_queued_jobs(tmp_path):
     assert store.mark_compiling(True) == 0  # already marked
     assert store.mark_compiling(False) == 1 and store.get(queued.id).message == "queued"
     store.close()
+
+
+def test_the_docker_image_compiles_the_engine_at_build_time():
+    """The image's RUN step after its last USER warms the engine up, as that user,
+    into the NUMBA_CACHE_DIR the workers use; the step itself runs here."""
+    import re
+    import shlex
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "Dockerfile").read_text().replace("\\\n", " ")
+    lines = [line.strip() for line in text.splitlines()]
+    last_user = max(i for i, line in enumerate(lines) if line.startswith("USER "))
+    runs = [line[4:] for line in lines[last_user:] if line.startswith("RUN ")]
+    warm = [r for r in runs if "warm_up()" in r]
+    assert warm, "no RUN step warms the engine up after the last USER"
+    env_line = next(line for line in lines if "NUMBA_CACHE_DIR=" in line)
+    cache = re.search(r"NUMBA_CACHE_DIR=(\S+)", env_line).group(1)
+    assert cache.startswith("/home/floclab/")  # owned by the image's user
+    argv = shlex.split(warm[0])
+    assert argv[0] == "python"
+    # this machine's numba cache (a cold compilation would cost the suite ~10 s)
+    out = subprocess.run([sys.executable, *argv[1:]], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0 and "engine compiled in" in out.stdout, out.stderr[-2000:]
