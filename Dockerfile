@@ -27,7 +27,7 @@ USER floclab
 # job instead of compiling for about 10 s. (numba compiles again, once, on a
 # host whose CPU differs from the build machine's; the workers still warm up
 # before they claim work, and the queue shows "compiling" meanwhile.)
-RUN python -c "from floclab.engine.runner import warm_up; print(f'engine compiled in {warm_up():.1f} s')"
+RUN floclab warm-up
 VOLUME ["/data"]
 EXPOSE 8000
 

@@ -73,6 +73,16 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _warm_up(args: argparse.Namespace) -> int:
+    from .settings import Settings
+    from .workers import warm_up
+
+    spec = Settings().warmup
+    seconds = warm_up(spec)
+    print(f"engine compiled in {seconds or 0.0:.1f} s ({spec or 'no warm-up'})")
+    return 0
+
+
 # ----------------------------------------------------------------- remote
 def _client(args: argparse.Namespace):
     from .client import Client
@@ -247,6 +257,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="API processes (default 1); the job workers keep one supervisor (docs/service-internals.md)",
     )
     serve.set_defaults(func=_serve)
+
+    warm = sub.add_parser(
+        "warm-up",
+        help="compile the engine into numba's cache (what every worker does before its "
+        "first job; the Docker image runs it at build time)",
+    )
+    warm.set_defaults(func=_warm_up)
 
     submit = _remote(sub.add_parser("submit", help="queue a job on a running service"))
     submit.add_argument(

@@ -139,6 +139,9 @@ class DaskExecutor(Executor):
         self._compiling_marked = False
         self._workers: dict[str, dict] = {}  # scheduler's view: address -> info
         self._restarts = 0
+        #: per-job figures of the last harvested tasks (benchmarks): execute_seconds,
+        #: result_bytes, transfer_seconds (task return -> service), write_seconds
+        self.timings: dict[str, dict] = {}
         self.options = {
             "plugins": list(settings.plugins),
             "heartbeat_seconds": settings.heartbeat_seconds,
@@ -307,6 +310,7 @@ class DaskExecutor(Executor):
                 task.future = self.client.submit(
                     dask_task.run_task, payload, key, self.options, key=key, pure=False, retries=0
                 )
+            task.future.add_done_callback(lambda _: self._wake.set())  # harvest at once
             with self._lock:
                 self._tasks[job.id] = task
                 self._by_key[key] = task
@@ -468,6 +472,7 @@ class DaskExecutor(Executor):
         current = self.store.get(task.job.id)
         if current is None or current.status != "running" or current.worker_id != task.worker_id:
             return  # dismissed meanwhile: write nothing
+        received = time.time()
         root = Path(self.settings.data_dir).resolve()
         written = []
         for relpath, data in result.get("files", {}).items():
@@ -476,10 +481,20 @@ class DaskExecutor(Executor):
                 raise ValueError(f"job {task.job.id}: file {relpath!r} outside the data folder")
             write_file_atomic(path, data)
             written.append(path)
+        write_seconds = time.time() - received
         laws = result.get("laws") or ()
         if not self.store.complete(task.job.id, task.worker_id, result["outputs"], laws=laws):
             for path in written:  # lost the job in between: leave no orphan files
                 path.unlink(missing_ok=True)
+            return
+        if len(self.timings) >= 1000:
+            self.timings.pop(next(iter(self.timings)))
+        self.timings[task.job.id] = {
+            "execute_seconds": result.get("execute_seconds"),
+            "result_bytes": sum(len(data) for data in result.get("files", {}).values()),
+            "transfer_seconds": received - result.get("returned_at", received),
+            "write_seconds": write_seconds,
+        }
 
     # -------------------------------------------------------------- status
     def info(self) -> dict:

@@ -213,6 +213,7 @@ def run_task(job: dict, key: str, options: dict) -> dict:
             "files": files,
             "execute_seconds": execute_seconds,
             "compile_seconds": compile_seconds,
+            "returned_at": time.time(),  # wall clock: the service measures the transfer
         }
     finally:
         shutil.rmtree(folder, ignore_errors=True)

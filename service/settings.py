@@ -41,7 +41,7 @@ class Settings(BaseSettings):
         "none: a LocalCluster of `workers` processes",
     )
     warmup: str = Field(
-        "floclab.engine.runner:warm_up",
+        "floclab.service.workers:warm_up_simulate",
         description="'module:function' every worker runs before it takes work: it "
         "compiles the engine (or loads numba's cache); empty: none",
     )

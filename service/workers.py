@@ -26,10 +26,10 @@ Each worker publishes the id of the job it runs in a small shared array, so
 the parent can report "worker pid -> job" (:meth:`WorkerPool.workers`, used
 by /health and the tests) without asking the workers.
 
-**No silent first-run stall.** A worker runs ``settings.warmup`` (the
-engine's :func:`floclab.engine.runner.warm_up`: compiles every kernel, about
-10 s after a fresh install, or loads numba's on-disk cache, about 0.35 s)
-*before* it claims its first job, and publishes when it is ready. While no
+**No silent first-run stall.** A worker runs ``settings.warmup``
+(:func:`warm_up_simulate`: the engine's kernels, compiled in about 10 s after
+a fresh install or loaded from numba's on-disk cache in about 0.35 s, then
+one tiny simulate run) *before* it claims its first job, and publishes when it is ready. While no
 worker is ready, the supervisor marks the queued jobs "compiling"
 (:meth:`JobStore.mark_compiling`: status stays ``accepted``, the message
 starts with ``compiling:``, and the API's statusInfo carries
@@ -198,6 +198,28 @@ def json_safe(value):
         return obj
 
     return clean(json.loads(json.dumps(value, default=default)))
+
+
+def warm_up_simulate() -> None:
+    """The default warm-up: everything a worker's first simulate job would pay.
+
+    The engine's kernels (:func:`floclab.engine.runner.warm_up`: compiled, or
+    loaded from numba's cache) and then one tiny run through the ``simulate``
+    process itself, in a temporary folder, so the analysis, its fits and the
+    H5MD writer are imported and compiled too (about 2 s more on the first
+    job otherwise).
+    """
+    import tempfile
+    from pathlib import Path
+
+    from floclab.engine.runner import warm_up as warm_engine
+
+    from .processes import JobContext, get_process
+
+    warm_engine()
+    with tempfile.TemporaryDirectory(prefix="floclab-warm-up-") as folder:
+        ctx = JobContext(job_id="warm-up", data_dir=Path(folder), store=None)
+        get_process("simulate").execute({"N": 8, "t_end": 1.5, "seed": 0}, ctx)
 
 
 def warm_up(spec: str) -> float | None:

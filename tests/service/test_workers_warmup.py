@@ -59,7 +59,7 @@ def test_a_worker_warms_up_before_it_claims_and_the_queue_says_compiling(tmp_pat
 
 
 def test_the_default_warm_up_is_the_engines_and_a_broken_one_is_not_fatal(tmp_path):
-    assert Settings(data_dir=tmp_path).warmup == "floclab.engine.runner:warm_up"
+    assert Settings(data_dir=tmp_path).warmup == "floclab.service.workers:warm_up_simulate"
     assert warm_up("") is None
     assert warm_up(f"{__name__}:broken_warmup") >= 0.0  # logged; the jobs fail loudly later
 
@@ -92,13 +92,13 @@ def test_the_docker_image_compiles_the_engine_at_build_time():
     lines = [line.strip() for line in text.splitlines()]
     last_user = max(i for i, line in enumerate(lines) if line.startswith("USER "))
     runs = [line[4:] for line in lines[last_user:] if line.startswith("RUN ")]
-    warm = [r for r in runs if "warm_up()" in r]
+    warm = [r for r in runs if r.strip() == "floclab warm-up"]
     assert warm, "no RUN step warms the engine up after the last USER"
     env_line = next(line for line in lines if "NUMBA_CACHE_DIR=" in line)
     cache = re.search(r"NUMBA_CACHE_DIR=(\S+)", env_line).group(1)
     assert cache.startswith("/home/floclab/")  # owned by the image's user
-    argv = shlex.split(warm[0])
-    assert argv[0] == "python"
-    # this machine's numba cache (a cold compilation would cost the suite ~10 s)
-    out = subprocess.run([sys.executable, *argv[1:]], capture_output=True, text=True, timeout=600)
+    # the console script as this interpreter's module; this machine's numba cache
+    # (a cold compilation would cost the suite ~10 s)
+    argv = [sys.executable, "-m", "floclab.service.cli", *shlex.split(warm[0])[1:]]
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0 and "engine compiled in" in out.stdout, out.stderr[-2000:]
