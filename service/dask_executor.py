@@ -274,18 +274,22 @@ class DaskExecutor(Executor):
                 self._wake.clear()
 
     def _warm_workers(self) -> None:
-        """Compile (or load) the engine on every worker before any work is sent."""
+        """Compile (or load) the engine on every present worker before any work is
+        sent; workers that join later run the same plugin as they start (and a task
+        that lands on a worker still warming up says "compiling")."""
         self.store.mark_compiling(True)
         self._compiling_marked = True
         try:
-            self.client.wait_for_workers(1, timeout=60)
             self.client.register_plugin(dask_task.WarmUpPlugin(self.settings.warmup))
         finally:
             self.store.mark_compiling(False)
             self._compiling_marked = False
 
     def _capacity(self) -> int:
-        return sum(w.get("nthreads", 1) for w in self._workers.values())
+        """Tasks to keep submitted: the workers' threads plus a few queued, so that
+        an adaptive cluster with no worker yet sees work to scale up for."""
+        threads = sum(w.get("nthreads", 1) for w in self._workers.values())
+        return threads + self.settings.dask_queued_tasks
 
     def _fill(self) -> None:
         while not self._stop.is_set():

@@ -40,6 +40,13 @@ class Settings(BaseSettings):
         description="Dask scheduler address, e.g. tcp://head:8786 (executor=dask); "
         "none: a LocalCluster of `workers` processes",
     )
+    dask_queued_tasks: int = Field(
+        2,
+        ge=0,
+        description="Dask tasks submitted beyond the workers' threads: the next run is "
+        "ready when a thread frees, and an adaptive cluster (dask-jobqueue) sees demand "
+        "even with no worker yet",
+    )
     warmup: str = Field(
         "floclab.service.workers:warm_up_simulate",
         description="'module:function' every worker runs before it takes work: it "
