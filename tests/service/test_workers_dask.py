@@ -97,7 +97,12 @@ def cluster(tmp_path_factory):
 @pytest.fixture()
 def dask_service(tmp_path, cluster):
     """A new database and a DaskExecutor on the module's cluster."""
-    settings = make_settings(tmp_path, executor="dask", dask_scheduler=cluster.address)
+    settings = make_settings(
+        tmp_path,
+        executor="dask",
+        dask_scheduler=cluster.address,
+        warmup="floclab.service.workers:warm_up_simulate",  # the default, in earnest
+    )
     db.migrate(settings.database_url)
     store = JobStore.from_settings(settings)
     cluster.client.wait_for_workers(1, timeout=120)
