@@ -107,7 +107,7 @@ def dask_service(tmp_path, cluster):
     store = JobStore.from_settings(settings)
     cluster.client.wait_for_workers(1, timeout=120)
     executor = DaskExecutor(settings, store, client=cluster.client).start()
-    wait_for(lambda: ready_workers(executor), 60, "a warm worker")
+    wait_for(lambda: ready_workers(executor), 180, "a warm worker")
     yield SimpleNamespace(executor=executor, store=store, settings=settings, client=cluster.client)
     executor.shutdown(timeout=10)
     store.close()

@@ -58,7 +58,8 @@ def test_a_worker_warms_up_before_it_claims_and_the_queue_says_compiling(tmp_pat
         store.close()
 
 
-def test_the_default_warm_up_is_the_engines_and_a_broken_one_is_not_fatal(tmp_path):
+def test_the_default_warm_up_is_the_engines_and_a_broken_one_is_not_fatal(tmp_path, monkeypatch):
+    monkeypatch.delenv("FLOCLAB_WARMUP", raising=False)  # tests/conftest.py turns it off
     assert Settings(data_dir=tmp_path).warmup == "floclab.service.workers:warm_up_simulate"
     assert warm_up("") is None
     assert warm_up(f"{__name__}:broken_warmup") >= 0.0  # logged; the jobs fail loudly later
