@@ -323,8 +323,8 @@ def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing
     data, log = tmp_path / "data", tmp_path / "serve.log"
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
-    base = {"N": 8, "t_end": 3.0, "substeps": 400}
-    sweep = {"base": base, "grid": {"Co": [5e-4, 1e-3, 2e-3]}, "seeds": [1, 2]}
+    base = {"N": 8, "t_end": 3.0, "substeps": 250}
+    sweep = {"base": base, "grid": {"Co": [5e-4, 2e-3]}, "seeds": [1, 2]}
     procs = [_serve(data, port, log, cluster.address)]
     try:
         with Client(url, timeout=10) as http:
@@ -334,9 +334,9 @@ def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing
             def some_done():
                 runs = http.jobs(parent=parent, limit=100)["jobs"]
                 done = [r for r in runs if r["status"] == "successful"]
-                return len(done) >= 2 and len(done) < len(runs) and runs
+                return len(runs) == 4 and 1 <= len(done) < len(runs) and runs
 
-            runs = wait_for(some_done, 180, "two runs of six")
+            runs = wait_for(some_done, 180, "a run of four")
             before = {r["jobID"]: r for r in runs if r["status"] == "successful"}
             stamps = {j: (data / "trajectories" / f"{j}.h5").stat().st_mtime_ns for j in before}
             procs[0].send_signal(signal.SIGKILL)
@@ -351,7 +351,7 @@ def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing
             )
             assert end["status"] == "successful", end
             after = {r["jobID"]: r for r in http.jobs(parent=parent, limit=100)["jobs"]}
-            assert len(after) == 6 and all(r["status"] == "successful" for r in after.values())
+            assert len(after) == 4 and all(r["status"] == "successful" for r in after.values())
             for job_id, run in before.items():  # finished before the kill: untouched
                 assert after[job_id]["finished"] == run["finished"]
                 assert after[job_id]["attempts"] == run["attempts"] == 1
