@@ -252,11 +252,8 @@ class DaskExecutor(Executor):
     # ---------------------------------------------------------- dispatcher
     def _dispatch(self) -> None:
         last_beat = last_supervise = 0.0
-        try:
-            self._warm_workers()
-        except Exception:
-            log.exception("the warm-up of the Dask workers failed")
-        self._warming = False
+        warm = threading.Thread(target=self._warm_workers, name="floclab-dask-warm", daemon=True)
+        warm.start()
         while not self._stop.is_set():
             try:
                 now = time.monotonic()
@@ -267,7 +264,8 @@ class DaskExecutor(Executor):
                 if now - last_beat >= self.settings.heartbeat_seconds or self._wake.is_set():
                     self._beat()
                     last_beat = now
-                self._fill()
+                if not self._warming:
+                    self._fill()
             except Exception:  # keep dispatching whatever happens
                 log.exception("dask dispatcher pass failed")
             if self._wake.wait(self.settings.poll_seconds):
@@ -275,15 +273,16 @@ class DaskExecutor(Executor):
 
     def _warm_workers(self) -> None:
         """Compile (or load) the engine on every present worker before any work is
-        sent; workers that join later run the same plugin as they start (and a task
-        that lands on a worker still warming up says "compiling")."""
-        self.store.mark_compiling(True)
-        self._compiling_marked = True
+        sent (the queue shows "compiling" meanwhile); workers that join later run
+        the same plugin as they start, and a task that lands on a worker still
+        warming up says "compiling" in its own message."""
         try:
             self.client.register_plugin(dask_task.WarmUpPlugin(self.settings.warmup))
+        except Exception:
+            log.exception("the warm-up of the Dask workers failed")
         finally:
-            self.store.mark_compiling(False)
-            self._compiling_marked = False
+            self._warming = False
+            self._wake.set()
 
     def _capacity(self) -> int:
         """Tasks to keep submitted: the workers' threads plus a few queued, so that
@@ -384,12 +383,15 @@ class DaskExecutor(Executor):
                 continue
             if task.lost is None and task.address and task.address not in self._workers:
                 task.lost = f"its Dask worker {task.address} left the cluster"
-            if task.lost is not None and task.stop_reason is None:
+            if task.lost is not None and task.stop_reason == "dismissed":
+                task.future.cancel()  # a copy Dask started elsewhere must not run on
+                self._forget(task)
+            elif task.lost is not None and task.stop_reason is None:
                 self._lose(task, task.lost)
             elif task.stop_reason == "dismissed" and task.address:
                 if now - (task.stop_since or now) >= self.settings.dismiss_grace_seconds:
                     self._restart_worker(task)
-        warming = self._warming or any(t.compiling for t in tasks)
+        warming = self._warming  # no worker is ready yet
         if warming or self._compiling_marked:
             self.store.mark_compiling(warming)
         self._compiling_marked = warming
