@@ -33,6 +33,7 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 SHORT_SCENE = {"N": 8, "t_end": 2.0}
 
@@ -111,7 +112,7 @@ def _measure(kind: str, workers: int, runs: int, probes: int, big: dict | None) 
                 job = executor.submit("simulate", {**SHORT_SCENE, "seed": 1000 + i})[0]
                 _wait(store, [job.id])
                 latencies.append(time.perf_counter() - t1)
-            out = {
+            out: dict[str, Any] = {
                 "runs": runs,
                 "wall_seconds": wall,
                 "runs_per_minute": 60.0 * runs / wall,
@@ -126,7 +127,7 @@ def _measure(kind: str, workers: int, runs: int, probes: int, big: dict | None) 
                 out["big_trajectory_bytes"] = path.stat().st_size
                 out["big_timings"] = getattr(executor, "timings", {}).get(job.id)
             if kind == "dask":
-                out["channels"] = _channels(executor.client)
+                out["channels"] = _channels(getattr(executor, "client"))  # noqa: B009
             return out
         finally:
             executor.shutdown(timeout=30)

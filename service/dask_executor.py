@@ -124,7 +124,7 @@ class DaskExecutor(Executor):
         super().__init__(settings, store)
         self.client = client
         self._own_client = client is None
-        self._cluster = None
+        self._cluster: Any = None  # a distributed.LocalCluster when made here
         self.executor_id = uuid.uuid4().hex[:8]
         self._serial = 0
         self._tasks: dict[str, _Task] = {}  # job id -> task
@@ -303,6 +303,7 @@ class DaskExecutor(Executor):
                 return
             key = f"floclab-{job.id}-{job.attempts}-{self.executor_id}"
             if job.process in SERVICE_SIDE:
+                assert self._pool is not None  # made by start()
                 future: Any = self._pool.submit(self._run_in_service, job, worker_id)
                 task = _Task(job, worker_id, key, future, service_side=True)
             else:

@@ -45,7 +45,17 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any, cast
 
-from sqlalchemy import CursorResult, Engine, Select, func, insert, select, tuple_, update
+from sqlalchemy import (
+    ColumnElement,
+    CursorResult,
+    Engine,
+    Select,
+    func,
+    insert,
+    select,
+    tuple_,
+    update,
+)
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
 
@@ -1025,22 +1035,22 @@ class JobStore:
         :data:`COMPILING_MESSAGE` (status stays ``accepted``); ``False``: the
         marked ones read "queued" again. Returns the number of jobs changed.
         """
+        marked: ColumnElement[bool] = Job.message.startswith(COMPILING_PREFIX)
+        which: ColumnElement[bool]
         if compiling:
-            where = [Job.message.is_(None) | ~Job.message.startswith(COMPILING_PREFIX)]
-            message = COMPILING_MESSAGE
+            which, message = Job.message.is_(None) | ~marked, COMPILING_MESSAGE
         else:
-            where = [Job.message.startswith(COMPILING_PREFIX)]
-            message = "queued"
+            which, message = marked, "queued"
         with self._write() as s:
             result = s.execute(
                 update(Job)
-                .where(Job.status == ACCEPTED, *where)
+                .where(Job.status == ACCEPTED, which)
                 .values(message=message)
                 .execution_options(synchronize_session=False)
             )
-            return int(result.rowcount or 0)
+            return int(cast(CursorResult[Any], result).rowcount or 0)  # an UPDATE's result
 
-    def release_running(self, worker_prefix: str, message: str) -> list[JobRecord]:
+    def release_running(self, worker_prefix: str, message: str) -> builtins.list[JobRecord]:
         """Give back to the queue every running job whose worker id starts with
         ``worker_prefix`` (the tasks of a previous service run, which can no
         longer report to anyone). The attempts are not counted."""
@@ -1051,7 +1061,7 @@ class JobStore:
                 )
             ).all()
         released = [
-            job_id for job_id, worker_id in rows if self.release(job_id, worker_id, message)
+            job_id for job_id, worker_id in rows if self.release(job_id, str(worker_id), message)
         ]
         return [r for r in (self.get(job_id) for job_id in released) if r is not None]
 

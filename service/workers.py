@@ -49,7 +49,7 @@ import time
 import traceback
 import uuid
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 from .db import RUNNING
 from .settings import Settings
@@ -322,7 +322,7 @@ class _Slot:
     worker_id: str = ""
     process: mp.process.BaseProcess | None = None
     current: object = None  # shared char array: the job being run
-    ready: object = None  # shared flag: the worker finished its warm-up
+    ready: Any = None  # shared flag (a ctypes byte): the worker finished its warm-up
     unowned_since: float | None = None
     restarts: int = 0
     backoff: float = 0.0  # seconds to wait before the next restart
