@@ -161,8 +161,10 @@ class DaskExecutor(Executor):
                         n_workers=max(1, self.settings.workers),
                         threads_per_worker=1,
                         processes=True,
-                        dashboard_address=None,
                         host="127.0.0.1",
+                        # the scheduler's HTTP server (health, metrics) on a free
+                        # loopback port: no clash with another cluster on :8787
+                        dashboard_address="127.0.0.1:0",
                     )
                 self.client = distributed.Client(self._cluster)
         released = self.store.release_running(WORKER_PREFIX, "the service restarted")
