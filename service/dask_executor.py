@@ -132,6 +132,7 @@ class DaskExecutor(Executor):
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
+        self._beat_now = threading.Event()  # a dismissal: renew (and so check) at once
         self._shutdown = threading.Event()  # tells service-side run_one to stop early
         self._thread: threading.Thread | None = None
         self._pool: concurrent.futures.ThreadPoolExecutor | None = None
@@ -226,6 +227,7 @@ class DaskExecutor(Executor):
         """Dismiss the job (and a sweep's open runs); the dispatcher stops their tasks
         at its next pass."""
         record = self.store.dismiss(job_id)
+        self._beat_now.set()
         self._wake.set()
         return record
 
@@ -238,9 +240,11 @@ class DaskExecutor(Executor):
             if task is None:
                 return
             kind = msg.get("kind")
+            restarted = False
             if kind == "started":
                 if task.address is not None and task.address != msg["worker"]:
                     task.lost = f"its worker {task.address} was lost (the task restarted)"
+                    restarted = True
                 task.address, task.pid = msg["worker"], msg["pid"]
             elif kind == "compiling":
                 task.compiling = True
@@ -248,7 +252,7 @@ class DaskExecutor(Executor):
             elif kind == "progress":
                 task.compiling = False
                 task.progress, task.message = msg.get("progress"), msg.get("message")
-        if msg.get("kind") != "progress":
+        if restarted:  # act on it now; other events wait for the next pass
             self._wake.set()
 
     # ---------------------------------------------------------- dispatcher
@@ -263,7 +267,8 @@ class DaskExecutor(Executor):
                 if now - last_supervise >= self.settings.supervisor_seconds:
                     self._supervise()
                     last_supervise = now
-                if now - last_beat >= self.settings.heartbeat_seconds or self._wake.is_set():
+                if now - last_beat >= self.settings.heartbeat_seconds or self._beat_now.is_set():
+                    self._beat_now.clear()
                     self._beat()
                     last_beat = now
                 if not self._warming:

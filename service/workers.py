@@ -219,7 +219,9 @@ def warm_up_simulate() -> None:
     warm_engine()
     with tempfile.TemporaryDirectory(prefix="floclab-warm-up-") as folder:
         ctx = JobContext(job_id="warm-up", data_dir=Path(folder), store=None)
-        get_process("simulate").execute({"N": 8, "t_end": 1.5, "seed": 0}, ctx)
+        get_process("simulate").execute(
+            {"N": 8, "t_end": 2.0, "seed": 0}, ctx
+        )  # long enough to fit
 
 
 def warm_up(spec: str) -> float | None:
