@@ -46,6 +46,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--trajectory-mb", type=float, default=100.0, help="size of the largest trajectory"
     )
+    parser.add_argument(
+        "--scene",
+        type=json.loads,
+        default=SHORT_SCENE,
+        help="the runs' scene as JSON (default %(default)s); seeds vary",
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
@@ -85,7 +91,9 @@ def _ready(executor, workers: int, timeout: float = 300.0) -> None:
     raise TimeoutError("the workers did not warm up")
 
 
-def _measure(kind: str, workers: int, runs: int, probes: int, big: dict | None) -> dict:
+def _measure(
+    kind: str, workers: int, runs: int, probes: int, big: dict | None, scene: dict
+) -> dict:
     from . import db
     from .executors import make_executor
     from .queue import JobStore
@@ -100,8 +108,7 @@ def _measure(kind: str, workers: int, runs: int, probes: int, big: dict | None) 
             # throughput: everything queued at once
             t0 = time.perf_counter()
             ids = [
-                executor.submit("simulate", {**SHORT_SCENE, "seed": 100 + i})[0].id
-                for i in range(runs)
+                executor.submit("simulate", {**scene, "seed": 100 + i})[0].id for i in range(runs)
             ]
             _wait(store, ids)
             wall = time.perf_counter() - t0
@@ -109,7 +116,7 @@ def _measure(kind: str, workers: int, runs: int, probes: int, big: dict | None) 
             latencies = []
             for i in range(probes):
                 t1 = time.perf_counter()
-                job = executor.submit("simulate", {**SHORT_SCENE, "seed": 1000 + i})[0]
+                job = executor.submit("simulate", {**scene, "seed": 1000 + i})[0]
                 _wait(store, [job.id])
                 latencies.append(time.perf_counter() - t1)
             out: dict[str, Any] = {
@@ -182,7 +189,7 @@ def _channels(client, n: int = 500) -> dict:
     return out
 
 
-def _engine_seconds(probes: int) -> float:
+def _engine_seconds(probes: int, scene: dict) -> float:
     """Median time of the short run's ``execute`` alone, in this process."""
     from floclab.engine.runner import warm_up
 
@@ -194,7 +201,7 @@ def _engine_seconds(probes: int) -> float:
         for i in range(probes):
             ctx = JobContext(job_id=f"probe-{i}", data_dir=Path(tmp), store=None)
             t0 = time.perf_counter()
-            get_process("simulate").execute({**SHORT_SCENE, "seed": 1000 + i}, ctx)
+            get_process("simulate").execute({**scene, "seed": 1000 + i}, ctx)
             times.append(time.perf_counter() - t0)
     return statistics.median(times)
 
@@ -211,16 +218,19 @@ def _big_scene(megabytes: float) -> dict:
     return {**scene, "t_end": frames * dt, "output_interval": dt, "dt": dt}
 
 
-def run(workers: int, runs: int, probes: int, trajectory_mb: float) -> dict:
+def run(
+    workers: int, runs: int, probes: int, trajectory_mb: float, scene: dict | None = None
+) -> dict:
+    scene = scene or SHORT_SCENE
     big = _big_scene(trajectory_mb) if trajectory_mb > 0 else None
-    engine = _engine_seconds(probes)
-    local = _measure("local", workers, runs, probes, big)
-    dask = _measure("dask", workers, runs, probes, big)
+    engine = _engine_seconds(probes, scene)
+    local = _measure("local", workers, runs, probes, big, scene)
+    dask = _measure("dask", workers, runs, probes, big, scene)
     for figures in (local, dask):
         figures["per_run_overhead_seconds"] = figures["submit_to_done_median_seconds"] - engine
     return {
         "workers": workers,
-        "short_scene": SHORT_SCENE,
+        "short_scene": scene,
         "engine_seconds_per_short_run": engine,
         "local": local,
         "dask": dask,
@@ -269,6 +279,6 @@ def main(args: argparse.Namespace) -> int:
         import distributed  # noqa: F401
     except ImportError:
         raise SystemExit("floclab bench dask needs Dask: pip install 'floclab[dask]'") from None
-    out = run(args.workers, args.runs, args.probes, args.trajectory_mb)
+    out = run(args.workers, args.runs, args.probes, args.trajectory_mb, args.scene)
     print(json.dumps(out, indent=2) if args.json else _report(out))
     return 0
