@@ -32,6 +32,7 @@ from floclab.service.api.jobs import status_info  # noqa: E402
 from floclab.service.dask_executor import DaskExecutor  # noqa: E402
 from floclab.service.executors import make_executor  # noqa: E402
 from floclab.service.queue import JobStore  # noqa: E402
+from floclab.service.storage import trajectory_path  # noqa: E402
 from floclab.service.workers import run_one  # noqa: E402
 from test_workers import finished, make_settings, wait_for  # noqa: E402  (registers test-sleep)
 
@@ -338,7 +339,7 @@ def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing
 
             runs = wait_for(some_done, 180, "a run of four")
             before = {r["jobID"]: r for r in runs if r["status"] == "successful"}
-            stamps = {j: (data / "trajectories" / f"{j}.h5").stat().st_mtime_ns for j in before}
+            stamps = {j: trajectory_path(data, j).stat().st_mtime_ns for j in before}
             procs[0].send_signal(signal.SIGKILL)
             procs[0].wait(10)
 
@@ -355,9 +356,9 @@ def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing
             for job_id, run in before.items():  # finished before the kill: untouched
                 assert after[job_id]["finished"] == run["finished"]
                 assert after[job_id]["attempts"] == run["attempts"] == 1
-                assert (data / "trajectories" / f"{job_id}.h5").stat().st_mtime_ns == stamps[job_id]
+                assert trajectory_path(data, job_id).stat().st_mtime_ns == stamps[job_id]
             for job_id in after:
-                assert (data / "trajectories" / f"{job_id}.h5").is_file()
+                assert trajectory_path(data, job_id).is_file()
     finally:
         _stop(procs)
     assert "Traceback" not in log.read_text(), log.read_text()[-3000:]
