@@ -36,7 +36,21 @@ class Settings(BaseSettings):
 
     executor: Literal["local", "dask"] = Field("local", description="who runs the jobs")
     dask_scheduler: str | None = Field(
-        None, description="Dask scheduler address (executor=dask); none: a LocalCluster"
+        None,
+        description="Dask scheduler address, e.g. tcp://head:8786 (executor=dask); "
+        "none: a LocalCluster of `workers` processes",
+    )
+    dask_queued_tasks: int = Field(
+        2,
+        ge=0,
+        description="Dask tasks submitted beyond the workers' threads: the next run is "
+        "ready when a thread frees, and an adaptive cluster (dask-jobqueue) sees demand "
+        "even with no worker yet",
+    )
+    warmup: str = Field(
+        "floclab.service.workers:warm_up_simulate",
+        description="'module:function' every worker runs before it takes work: it "
+        "compiles the engine (or loads numba's cache); empty: none",
     )
     workers: int = Field(
         default_factory=_default_workers, ge=0, description="local worker processes"
