@@ -149,6 +149,12 @@ class CalibrationRequest(BaseModel):
     initial: dict[str, float] | None = Field(None, description="start values of the coefficients")
     loss: Literal["linear", "log"] = "linear"
     late_fraction: float = Field(0.1, gt=0, le=1, description="share of the span called late")
+    law: str = Field(
+        "paper",
+        max_length=64,
+        description="model 'paper': the flocculation law whose a1, a2 are fitted ('paper' or "
+        "a stored law id, resolved by the caller)",
+    )
 
     @model_validator(mode="after")
     def _complete(self) -> CalibrationRequest:
@@ -230,9 +236,11 @@ class _ScaledCurve:
         return self._curve(theta, t)
 
 
-def _curve_factory(model: str, inp: dict, t0: float, D0_um: float) -> Any:
+def _curve_factory(
+    model: str, inp: dict, t0: float, D0_um: float, law: laws.FittedLaw | None = None
+) -> Any:
     """theta (coefficients) -> model D [um] at times t [s] (for the paper
-    model a _ScaledCurve)."""
+    model a _ScaledCurve); ``law`` is the paper model's flocculation law."""
     if model in ("winterwerp", "kuprenas"):
         base = {
             k: inp[k] for k in ("G", "c", "D_p", "rho_p", "mu", "rho_f", "n_f", "F_y", "p", "q")
@@ -256,12 +264,12 @@ def _curve_factory(model: str, inp: dict, t0: float, D0_um: float) -> Any:
         W=inp["W"],
     )
     args = [dim[k] for k in ("St", "Co", "D", "phi", "rho_s", "W")]
-    nmax1 = float(laws.n_max(*args, floor=False))  # the bare law at a1 = 1 (may be < 1)
-    b1 = float(laws.b_coefficient(*args))
+    nmax1 = float(laws.n_max(*args, floor=False, law=law))  # bare law at a1 = 1 (may be < 1)
+    b1 = float(laws.b_coefficient(*args, law=law))
     n_int = (D0_um * 1e-6 / inp["D_p"]) ** inp["n_f"]
 
     def paper_curve(theta, t):
-        nmax = float(laws.n_max(*args, a1=theta[0]))  # floored at 1 after scaling
+        nmax = float(laws.n_max(*args, a1=theta[0], law=law))  # floored at 1 after scaling
         nb = laws.nbar((np.asarray(t) - t0) / dim["T"], nmax, theta[1] * b1, n_int)
         return laws.floc_diameter(nb, inp["D_p"] * 1e6, inp["n_f"])
 
@@ -315,8 +323,13 @@ def _finite_or_none(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def calibrate(request: CalibrationRequest | dict) -> dict:
+def calibrate(request: CalibrationRequest | dict, law: laws.FittedLaw | None = None) -> dict:
     """Fit the model's two coefficients to the measured series; JSON-safe dict.
+
+    For model 'paper', ``law`` is the flocculation law whose a1, a2 are
+    fitted: the FittedLaw of ``request.law`` (the caller resolves a stored
+    id); None means the paper's law, and then ``request.law`` must be
+    'paper' (ValueError otherwise).
 
     Returns model, coefficients (and their standard errors, log-space standard
     errors and correlation), residual_rms_um, the fitted curve on a fine grid
@@ -327,11 +340,15 @@ def calibrate(request: CalibrationRequest | dict) -> dict:
     """
     if not isinstance(request, CalibrationRequest):
         request = CalibrationRequest.model_validate(request)
+    if law is None and request.law != "paper":
+        raise ValueError(f"law: {request.law!r} is not known here; pass its FittedLaw")
+    if law is not None and law.id != request.law:
+        raise ValueError(f"law: the request names {request.law!r}, the law given is {law.id!r}")
     res = _resolved(request)
     t, D_um, t0, D0_um, inp = res["t"], res["D_um"], res["t0"], res["D0_um"], res["inputs"]
     model = request.model
     names = COEFFICIENTS[model]
-    curve = _curve_factory(model, inp, t0, D0_um)
+    curve = _curve_factory(model, inp, t0, D0_um, law)
     late = _late_mask(t, t0, request.late_fraction)
     if request.initial is not None:
         x0 = np.log([request.initial[n] for n in names])
@@ -397,8 +414,10 @@ def calibrate(request: CalibrationRequest | dict) -> dict:
             laws.n_max(
                 *[curve.scales["dimensionless"][k] for k in ("St", "Co", "D", "phi", "rho_s", "W")],
                 a1=theta[0],
+                law=law,
             )
         )
+        out["law"] = request.law
         out["equilibrium_um"] = float(laws.floc_diameter(nmax, inp["D_p"] * 1e6, inp["n_f"]))
         out["dimensionless"] = curve.scales["dimensionless"]
     else:

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 #: modules that add sub-commands with ``register(subparsers)``
-REGISTRARS = ("floclab.engine.cli", "floclab.engine.cli_analysis")
+REGISTRARS = ("floclab.engine.cli", "floclab.engine.cli_analysis", "floclab.service.cli_campaign")
 #: ``floclab bench <name>``: module with ``add_arguments(parser)`` and ``main(args)``
 BENCHES = {
     "engine": ("floclab.engine.bench", "engine speed: particle-steps/s, one paper run"),

@@ -130,6 +130,10 @@ class Job(Base):
     started: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     finished: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     updated: Mapped[dt.datetime] = mapped_column(UTCDateTime)
+    #: simulate jobs: hash of the canonical scene and engine version
+    #: (floclab.service.reuse.content_key); a run with the key of a successful
+    #: job takes its outputs instead of running again
+    content_key: Mapped[str | None] = mapped_column(String(64), nullable=True)
 
     # One index per filter set of the job lists, in the lists' order (created,
     # id), so that a page reads ``limit`` index entries however many jobs are
@@ -143,6 +147,8 @@ class Job(Base):
         Index("ix_jobs_process_status_created_id", "process", "status", "created", "id"),
         Index("ix_jobs_parent_created_id", "parent_id", "created", "id"),
         Index("ix_jobs_parent_status_created_id", "parent_id", "status", "created", "id"),
+        # reuse: the successful job with a content key (migration 0003)
+        Index("ix_jobs_content_key_status", "content_key", "status"),
     )
 
 
@@ -192,6 +198,29 @@ class Law(Base):
     __table_args__ = (
         Index("ix_laws_created_id", "created", "id"),  # /laws, oldest first
         Index("ix_laws_source_job_id", "source_job_id"),  # the ON DELETE SET NULL lookup
+    )
+
+
+class Calibration(Base):
+    """A model's coefficients fitted on a measured series (engine.calibrate output).
+
+    ``model`` is 'paper' (a1, a2 of a flocculation law: ``law_id``),
+    'winterwerp' or 'kuprenas' (k_A', k_B'); ``request`` the
+    CalibrationRequest, ``result`` what engine.calibrate.calibrate returned
+    (coefficients, the measured series, the fitted curve).
+    """
+
+    __tablename__ = "calibrations"
+
+    id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    name: Mapped[str] = mapped_column(String(255))
+    model: Mapped[str] = mapped_column(String(32))
+    law_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    created: Mapped[dt.datetime] = mapped_column(UTCDateTime)
+    request: Mapped[dict] = mapped_column(JSON)
+    result: Mapped[dict] = mapped_column(JSON)
+    source_job_id: Mapped[str | None] = mapped_column(
+        String(36), ForeignKey("jobs.id", ondelete="SET NULL"), nullable=True
     )
 
 

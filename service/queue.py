@@ -529,8 +529,11 @@ class JobStore:
         return JobRecord(**{k: values[k] for k in _RECORD_FIELDS}), True
 
     def _new_job(self, process, inputs, digest, key, parent_id, max_attempts) -> Job:
+        from .reuse import key_of
+
         now = utcnow()
         return Job(
+            content_key=key_of(process, inputs),
             id=str(uuid.uuid4()),
             process=process,
             status=ACCEPTED,
@@ -950,6 +953,7 @@ class JobStore:
         children: builtins.list[tuple[str, dict]],
         *,
         outputs: dict | None = None,
+        reuse: Callable[[str, str], bool] | None = None,
     ) -> builtins.list[JobRecord]:
         """Insert a parent's child jobs and release the parent, in one transaction.
 
@@ -960,6 +964,11 @@ class JobStore:
         back if it is this parent's, so a parent run twice does not
         duplicate them and no client job is ever adopted as a child.
         ``outputs`` are kept on the parent (e.g. the expanded request).
+
+        With ``reuse(source_id, child_id)`` (it gives the child the source's
+        files and says whether it could), a new simulate child whose content
+        key (:mod:`floclab.service.reuse`) is that of a successful job is
+        inserted successful with that job's outputs, instead of queued.
         """
         with self._write() as s:
             parent = s.get(Job, parent_id)
@@ -978,6 +987,8 @@ class JobStore:
                     job = self._new_job(
                         process, inputs, digest, key, parent_id, parent.max_attempts
                     )
+                    if reuse is not None and job.content_key is not None:
+                        self._reuse_finished(s, job, reuse)
                     s.add(job)
                 records.append(job)
             parent.worker_id = None
@@ -987,6 +998,27 @@ class JobStore:
             s.flush()
             self._refresh_parent(s, parent_id)
             return [_record(j) for j in records]
+
+    @staticmethod
+    def _reuse_finished(s: Session, job: Job, reuse: Callable[[str, str], bool]) -> None:
+        """Make a new job successful with the outputs of a finished run of the same key."""
+        from .reuse import reused_outputs
+
+        source = s.scalar(
+            select(Job)
+            .where(Job.content_key == job.content_key, Job.status == SUCCESSFUL)
+            .order_by(Job.finished, Job.id)
+            .limit(1)
+        )
+        if source is None or not reuse(source.id, job.id):
+            return
+        now = utcnow()
+        job.status = SUCCESSFUL
+        job.outputs = reused_outputs(source.outputs or {}, source.id, job.id)
+        job.message = f"reused the run of job {source.id} (same scene and engine)"
+        job.progress = 100.0
+        job.started = now
+        job.finished = now
 
     def _refresh_parent(self, s: Session, parent_id: str) -> None:
         """Derive a waiting parent's progress, status and outputs from its children.

@@ -69,7 +69,8 @@ class Settings(BaseSettings):
     # size limits (checked by each process's limits hook before a job is queued)
     max_particles: int = Field(2000, ge=1)
     max_steps: int = Field(50_000_000, ge=1)
-    max_sweep_runs: int = Field(1000, ge=1)
+    # the paper's campaign (300 points x 5 seeds) is one sweep
+    max_sweep_runs: int = Field(2000, ge=1, description="runs in one sweep (campaign: 1500)")
     max_upload_bytes: int = Field(10_000_000, ge=1)
     max_trajectory_bytes: int = Field(
         2_000_000_000,
