@@ -34,6 +34,9 @@ import numpy as np
 
 from .scene import TABLE1_RANGES
 
+#: the St of the switch between the two branches of b (engine.laws.ST_SWITCH)
+ST_SWITCH = 0.7
+
 #: points of the campaign's Latin hypercube over Table 1
 CAMPAIGN_POINTS = 300
 #: seeds of every campaign point
@@ -136,6 +139,32 @@ def oat_points(n: int = OAT_VALUES) -> list[dict[str, Any]]:
     return out
 
 
+def oat_requests(
+    *, n: int = OAT_VALUES, n_seeds: int = CAMPAIGN_SEEDS, t_end: float = CAMPAIGN_T_END
+) -> dict[str, dict[str, Any]]:
+    """The one-at-a-time design as sweep requests, one grid sweep per input.
+
+    Each grid holds the input's values across its Table-1 range and the
+    paper case's value (phi: the particle counts N that give it), so the
+    paper case is in every sweep; a service computes it once and reuses it
+    (content keys). Together they run the scenes of :func:`oat_scenes`.
+    """
+    case = dict(PAPER_CASE)
+    points = oat_points(n)
+    out = {}
+    for name in ("St", "Co", "D", "rho_s", "W", "phi"):
+        column = "N" if name == "phi" else name
+        values = sorted({float(p[column]) for p in points if p["vary"] == name} | {case[column]})
+        base = {k: v for k, v in case.items() if k != column}
+        grid_values: list[float] = [int(v) for v in values] if column == "N" else values
+        out[name] = {
+            "base": {**base, "t_end": float(t_end)},
+            "grid": {column: grid_values},
+            "n_seeds": int(n_seeds),
+        }
+    return out
+
+
 def oat_scenes(
     *, n: int = OAT_VALUES, n_seeds: int = CAMPAIGN_SEEDS, t_end: float = CAMPAIGN_T_END
 ) -> list[dict[str, Any]]:
@@ -177,6 +206,8 @@ def oat_exponents(
     N_max >= N/2, one without aggregation only N_max <= 1), b needs b < 0.
     The D exponent is corrected to fixed phi (see :func:`oat_points`):
     e_D = e_D|N - 2 e_phi, its interval from the two bootstraps combined.
+    |b| has two St branches (engine.laws.ST_SWITCH): its "St" slope uses the
+    runs at St <= 0.7 and "St_high" those above.
     Returns ``{"N_max": {input: {value, ci, n_runs, censored}}, "b": {...}}``
     with the keys of engine.laws.INPUTS (W as "W1").
     """
@@ -206,12 +237,18 @@ def oat_exponents(
         n_run = cols["N"][others]
         ok_n = (nmin[others] > OAT_CAP_FLOCS) & (nmin[others] < n_run)
         ok_b = b[others] < 0
-        for quantity, ok, y in (
-            ("N_max", ok_n, np.log(n_run / nmin[others])),
-            ("b", ok_b, np.log(np.where(b[others] < 0, -b[others], 1.0))),
-        ):
-            res, boots = _slope(x[ok], y[ok], n_boot, rng)
-            res["censored"] = int((~ok).sum())
+        y_b = np.log(np.where(b[others] < 0, -b[others], 1.0))
+        for quantity, ok, y in (("N_max", ok_n, np.log(n_run / nmin[others])), ("b", ok_b, y_b)):
+            if quantity == "b" and name == "St":  # b has two St branches (module laws)
+                low = x_raw <= ST_SWITCH
+                res, boots = _slope(x[ok & low], y[ok & low], n_boot, rng)
+                res["censored"] = int((~ok & low).sum())
+                high, _ = _slope(x[ok & ~low], y[ok & ~low], n_boot, rng)
+                high["censored"] = int((~ok & ~low).sum())
+                out["b"]["St_high"] = high
+            else:
+                res, boots = _slope(x[ok], y[ok], n_boot, rng)
+                res["censored"] = int((~ok).sum())
             out[quantity][name] = res
             boots_by[(quantity, name)] = boots
     for quantity in ("N_max", "b"):
@@ -310,7 +347,7 @@ def read_records_csv(path: str | Path) -> tuple[list[dict], dict[str, str]]:
             elif key in _INT_FIELDS:
                 rec[key] = int(value)
             elif key in _BOOL_FIELDS:
-                rec[key] = value.strip().lower() in ("1", "true")
+                rec[key] = _flag(value)
             else:
                 try:
                     rec[key] = float(value)
@@ -320,6 +357,13 @@ def read_records_csv(path: str | Path) -> tuple[list[dict], dict[str, str]]:
                     ) from None
         records.append(rec)
     return records, header
+
+
+def _flag(value: str) -> bool:
+    text = value.strip().lower()
+    if text in ("true", "false"):
+        return text == "true"
+    return float(text) != 0.0
 
 
 def provenance(command: str) -> dict[str, str]:

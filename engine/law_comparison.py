@@ -38,12 +38,13 @@ PARTS = ("n_max", "b_low", "b_high")
 
 
 def oat_law(oat_records: Sequence[dict], *, n_boot: int = 500, seed: int = 0) -> laws.FittedLaw:
-    """The law made of the one-at-a-time exponents (both |b| branches share them).
+    """The law made of the one-at-a-time exponents.
 
     Prefactors: the geometric mean over the paper case's runs of N_max and
     |b| divided by the power-law product there, so the law passes through
-    the paper case. Exponents the sweeps cannot give (too few runs) are the
-    paper's, listed in ``fixed``.
+    the paper case; |b| above the St switch shares the low branch's
+    exponents but St's and joins it at St = 0.7. Exponents the sweeps cannot
+    give (too few runs) are the paper's, listed in ``fixed``.
     """
     ex = oat_exponents(oat_records, n_boot=n_boot, seed=seed)
     paper = laws.paper_law()
@@ -63,11 +64,12 @@ def oat_law(oat_records: Sequence[dict], *, n_boot: int = 500, seed: int = 0) ->
     parts = {}
     for part, quantity, values in (
         ("n_max", "N_max", [float(r["N"]) / float(r["n_f_min"]) for r in rows]),
-        ("b", "b", [-float(r["b"]) for r in rows if float(r["b"]) < 0]),
+        ("b_low", "b", [-float(r["b"]) for r in rows if float(r["b"]) < 0]),
+        ("b_high", "b", None),
     ):
         exps, cis, fixed = {}, {}, []
         for k in laws.INPUTS:
-            item = ex[quantity][k]
+            item = ex[quantity]["St_high" if (part == "b_high" and k == "St") else k]
             if item["value"] is None:
                 exps[k] = paper.n_max.exponents[k] if part == "n_max" else paper.b_low.exponents[k]
                 cis[k] = [exps[k], exps[k]]
@@ -75,8 +77,16 @@ def oat_law(oat_records: Sequence[dict], *, n_boot: int = 500, seed: int = 0) ->
             else:
                 exps[k] = float(item["value"])
                 cis[k] = item["ci"] or [exps[k], exps[k]]
-        log_prod = sum(exps[k] * math.log(x0[k]) for k in laws.INPUTS)
-        pref = math.exp(float(np.mean(np.log(values))) - log_prod)
+        if values is None:  # b_high: continuous with b_low at the switch, other inputs held
+            x_switch = {**x0, "St": laws.ST_SWITCH}
+            low = parts["b_low"]
+            ln_low = math.log(low.prefactor) + sum(
+                low.exponents[k] * math.log(x_switch[k]) for k in laws.INPUTS
+            )
+            pref = math.exp(ln_low - sum(exps[k] * math.log(x_switch[k]) for k in laws.INPUTS))
+        else:
+            log_prod = sum(exps[k] * math.log(x0[k]) for k in laws.INPUTS)
+            pref = math.exp(float(np.mean(np.log(values))) - log_prod)
         parts[part] = laws.PowerLaw(
             prefactor=pref,
             exponents=exps,
@@ -89,10 +99,13 @@ def oat_law(oat_records: Sequence[dict], *, n_boot: int = 500, seed: int = 0) ->
         id="one-at-a-time",
         description="exponents measured by one-at-a-time sweeps around the paper case",
         n_max=parts["n_max"],
-        b_low=parts["b"],
-        b_high=parts["b"],
+        b_low=parts["b_low"],
+        b_high=parts["b_high"],
         n_records=len(oat_records),
-        notes=["one |b| power law for both St branches (the sweeps cross St = 0.7 once)"],
+        notes=[
+            "|b| above St = 0.7: the St slope of the runs there, the other exponents of the "
+            "low branch (the sweeps vary them at St = 0.1 only), continuous at the switch"
+        ],
     )
 
 

@@ -2,7 +2,8 @@
 
 ``create_app(settings)`` wires the pieces together; nothing happens at
 import time. At start the lifespan migrates the database, opens the job
-store, makes sure the paper's law is there and starts the executor (local
+store, makes sure the paper's law, floclab's shipped law and the default
+calibrations are there and starts the executor (local
 worker processes; none with ``workers=0``, e.g. in tests that only exercise
 HTTP); at shutdown it stops the workers (their running jobs go back to the queue) and
 closes the store. Follow a request from here: ``api/processes.py`` queues
@@ -20,7 +21,7 @@ from contextlib import asynccontextmanager
 from fastapi import Depends, FastAPI
 
 from . import __version__, db, problems, storage
-from .api import jobs, landing, laws, openapi, processes
+from .api import calibrations, jobs, landing, laws, openapi, processes, sweeps
 from .api.body_limit import BodySizeLimit
 from .api.methods import HeadAndOptions
 from .auth import guard_writes
@@ -41,6 +42,8 @@ async def lifespan(app: FastAPI):
         db.migrate(settings.database_url)
         store = JobStore.from_settings(settings)
         ensure_paper_law(store)
+        store.laws.ensure_shipped()  # floclab's own law (package data)
+        store.calibrations.ensure_defaults()  # calibrations on the shipped lab series
         # the process that runs the jobs owns the data folder's files
         reconciler = Reconciler(settings, store)
         reconciler.run_once()  # before any worker starts: leftovers of the last run
@@ -148,7 +151,7 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> Fa
     problems.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
     app.add_middleware(HeadAndOptions, router_app=app)
-    for module in (landing, processes, jobs, laws):
+    for module in (landing, processes, jobs, sweeps, laws, calibrations):
         app.include_router(module.router)
     app.include_router(report_router)
     openapi.install(app)

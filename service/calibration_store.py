@@ -27,7 +27,6 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from contextlib import contextmanager
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -83,16 +82,13 @@ def calibration_dict(row: Calibration) -> dict[str, Any]:
     }
 
 
-def defaults_path() -> Path:
-    """Where the shipped default calibrations are (inside the installed package)."""
-    return Path(str(resources.files("floclab.engine").joinpath("data", DEFAULTS_FILE)))
-
-
 def load_defaults(path: str | Path | None = None) -> list[dict[str, Any]]:
     """The shipped default calibrations: [{id, name, model, law_id, request, result}]."""
-    path = Path(path) if path is not None else defaults_path()
-    doc = json.loads(path.read_text())
-    return list(doc["calibrations"])
+    if path is None:
+        from floclab.engine import shipped
+
+        return shipped.calibrations()
+    return list(json.loads(Path(path).read_text())["calibrations"])
 
 
 def compute_defaults(laws: dict[str, Any]) -> dict[str, Any]:

@@ -6,12 +6,15 @@ sweep, with an idempotency key derived from the request, so running the
 command again attaches to the same campaign instead of starting another.
 ``--wait`` follows it (a progress bar on a terminal, one line per percent
 otherwise); ``--export DIR`` writes its per-run records as CSV;
-``--reproduce`` does everything that produces the files floclab ships:
-campaign, records CSV, the law fitted from them and the default
-calibrations, into the package's data folder (or ``--export DIR``).
+``--reproduce`` does everything that produces the files floclab ships
+(engine.shipped): the campaign and the one-at-a-time sweeps around the paper
+case, their records CSVs, the law fitted from the campaign, the comparison
+of the laws and the default calibrations, into the package's data folder
+(or ``--export DIR``).
 
-``floclab fit-law RECORDS.csv --out LAW.json`` fits the law locally from a
-records CSV (engine.laws refit); with ``--job ID`` it submits a fit-law job
+``floclab fit-law RECORDS.csv --out LAW.json`` fits floclab's law locally
+from a records CSV (``--shipped DIR --oat OAT.csv``: the law, comparison and
+calibrations files as shipped); with ``--job ID`` it submits a fit-law job
 on the service instead.
 """
 
@@ -27,7 +30,9 @@ from typing import Any
 
 #: file names of what ``--export``/``--reproduce`` write (and floclab ships)
 RECORDS_FILE = "campaign_records.csv"
+OAT_FILE = "oat_records.csv"
 LAW_FILE = "law_floclab.json"
+COMPARISON_FILE = "law_comparison.json"
 #: id under which the shipped law is served
 FLOCLAB_LAW_ID = "floclab"
 
@@ -106,6 +111,7 @@ def fit_records(
     from floclab.engine.law_forms import fit_floclab_law
 
     records, header = read_records_csv(records_csv)
+    records = [r for r in records if r.get("n_f_min") is not None]
     law = fit_floclab_law(records, law_id=law_id, description=name, n_boot=n_boot, seed=seed)
     prov = provenance(command)
     prov["records"] = str(records_csv.name)
@@ -113,8 +119,52 @@ def fit_records(
     return {"id": law_id, "name": name, "provenance": prov, "law": law.model_dump(mode="json")}
 
 
+def export_oat(client, job_ids: dict[str, str], folder: Path, *, command: str) -> Path:
+    """Write the one-at-a-time sweeps' records (all six, one CSV)."""
+    from floclab.engine.campaign import provenance, write_records_csv
+
+    records = []
+    for job_id in job_ids.values():
+        records += client.get(f"/jobs/{job_id}/results/records.json")["records"]
+    header = provenance(command)
+    header["oat_jobs"] = json.dumps(job_ids, sort_keys=True)
+    path = folder / OAT_FILE
+    write_records_csv(path, records, header=header)
+    return path
+
+
+def write_shipped(
+    folder: Path, records_csv: Path, oat_csv: Path | None, *, n_boot: int, command: str
+):
+    """Fit floclab's law, compare the laws and calibrate them: the files floclab ships."""
+    from floclab.engine import law_comparison
+    from floclab.engine.campaign import read_records_csv
+    from floclab.engine.laws import FittedLaw
+
+    doc = fit_records(
+        records_csv,
+        law_id=FLOCLAB_LAW_ID,
+        name="floclab's law, fitted on the campaign",
+        n_boot=n_boot,
+        seed=0,
+        command=command,
+    )
+    (folder / LAW_FILE).write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"law: {folder / LAW_FILE}", file=sys.stderr)
+    records, header = read_records_csv(records_csv)
+    oat = read_records_csv(oat_csv)[0] if oat_csv is not None and oat_csv.is_file() else None
+    law = FittedLaw.model_validate(doc["law"])
+    comparison = law_comparison.compare_laws(
+        records, oat, fitted={"floclab": law}, n_boot=n_boot, seed=0
+    )
+    comparison["provenance"] = {**doc["provenance"], "records_header": header}
+    (folder / COMPARISON_FILE).write_text(json.dumps(comparison, indent=1) + "\n")
+    print(f"comparison: {folder / COMPARISON_FILE}", file=sys.stderr)
+    _write_calibrations(folder, doc)
+
+
 def _campaign(args: argparse.Namespace) -> int:
-    from floclab.engine.campaign import campaign_request
+    from floclab.engine.campaign import campaign_request, oat_requests
 
     from .client import Client
 
@@ -129,6 +179,12 @@ def _campaign(args: argparse.Namespace) -> int:
             info = client.submit("sweep", request, idempotency_key=campaign_key(request))
             print(f"campaign job {info['jobID']}", file=sys.stderr)
         job_id = info["jobID"]
+        oat_jobs: dict[str, str] = {}
+        if args.reproduce:
+            for name, oat in oat_requests(n_seeds=args.seeds, t_end=args.t_end).items():
+                oat_info = client.submit("sweep", oat, idempotency_key=campaign_key(oat))
+                oat_jobs[name] = oat_info["jobID"]
+            print(f"one-at-a-time sweeps {oat_jobs}", file=sys.stderr)
         wait = args.wait or args.export or args.reproduce
         if not wait:
             print(json.dumps(info, indent=2))
@@ -137,6 +193,9 @@ def _campaign(args: argparse.Namespace) -> int:
         print(json.dumps({k: final.get(k) for k in ("jobID", "status", "message")}, indent=2))
         if final["status"] != "successful":
             return 1
+        for oat_id in oat_jobs.values():
+            if follow(client, oat_id, timeout=args.timeout)["status"] != "successful":
+                return 1
         folder = args.export or (package_data_dir() if args.reproduce else None)
         if folder is None:
             return 0
@@ -145,17 +204,9 @@ def _campaign(args: argparse.Namespace) -> int:
         print(f"records: {path}", file=sys.stderr)
         if not args.reproduce:
             return 0
-        doc = fit_records(
-            path,
-            law_id=FLOCLAB_LAW_ID,
-            name="floclab's law, fitted on the campaign",
-            n_boot=args.n_boot,
-            seed=0,
-            command=command,
-        )
-        (folder / LAW_FILE).write_text(json.dumps(doc, indent=1) + "\n")
-        print(f"law: {folder / LAW_FILE}", file=sys.stderr)
-        _write_calibrations(folder, doc)
+        oat_path = export_oat(client, oat_jobs, folder, command=command)
+        print(f"one-at-a-time records: {oat_path}", file=sys.stderr)
+        write_shipped(folder, path, oat_path, n_boot=args.n_boot, command=command)
     return 0
 
 
@@ -204,8 +255,10 @@ def _fit_law(args: argparse.Namespace) -> int:
         print(f"law: {args.out}", file=sys.stderr)
     else:
         sys.stdout.write(text)
-    if args.calibrations:
-        _write_calibrations(Path(args.calibrations), doc)
+    if args.shipped:
+        folder = Path(args.shipped)
+        oat = Path(args.oat) if args.oat else None
+        write_shipped(folder, Path(args.records), oat, n_boot=args.n_boot, command=command)
     return 0
 
 
@@ -266,6 +319,12 @@ def register(sub) -> None:
     fit.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     fit.add_argument("--out", type=Path, help="write the law JSON here (default stdout)")
     fit.add_argument(
-        "--calibrations", type=Path, metavar="DIR", help="also recompute DIR/calibrations.json"
+        "--shipped",
+        type=Path,
+        metavar="DIR",
+        help=f"write the shipped files into DIR: {LAW_FILE}, {COMPARISON_FILE}, calibrations.json",
+    )
+    fit.add_argument(
+        "--oat", type=Path, metavar="CSV", help="one-at-a-time records for the comparison"
     )
     fit.set_defaults(func=_fit_law)

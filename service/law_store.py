@@ -6,6 +6,12 @@ that completes the job (:meth:`floclab.service.queue.JobStore.complete`
 calls :func:`ensure_in`), so a job dismissed or lost before it completes
 stores none and a re-run stores it once.
 
+floclab's own law (id ``floclab``) is shipped as package data
+(engine/data/law_floclab.json, fitted from the campaign's records beside
+it: see docs/analysis.md "floclab's law") and inserted at start by
+:meth:`LawStore.ensure_shipped`, so a fresh install serves it next to the
+paper's without running a campaign.
+
 All methods return plain dicts ``{id, name, created (ISO 8601), body,
 source_job_id}``, never live ORM objects.
 """
@@ -22,6 +28,23 @@ from sqlalchemy.orm import Session
 
 from . import db
 from .db import Law, utcnow
+
+#: laws shipped with floclab: id -> file in floclab.engine's data folder (engine.shipped)
+SHIPPED_LAWS = {"floclab": "law_floclab.json"}
+
+
+def shipped_comparison() -> dict[str, Any]:
+    """engine.law_comparison.compare_laws on the shipped campaign and one-at-a-time records."""
+    from floclab.engine import shipped
+
+    return shipped.load_json(shipped.COMPARISON)
+
+
+def shipped_law(law_id: str) -> dict[str, Any]:
+    """A shipped law document: {id, name, provenance, law (the FittedLaw body)}."""
+    from floclab.engine import shipped
+
+    return shipped.load_json(SHIPPED_LAWS[law_id])
 
 
 def law_dict(law: Law) -> dict[str, Any]:
@@ -92,6 +115,16 @@ class LawStore:
         """Insert the law with this id unless it exists (e.g. the paper's law at start)."""
         with self._write() as s:
             return law_dict(ensure_in(s, law_id, name, body, source_job_id))
+
+    def ensure_shipped(self) -> list[str]:
+        """Insert the shipped laws that are missing (at start); returns their ids."""
+        added = []
+        for law_id in SHIPPED_LAWS:
+            if self.get(law_id) is None:
+                doc = shipped_law(law_id)
+                self.ensure(law_id, doc["name"], doc["law"])
+                added.append(law_id)
+        return added
 
     def list(self) -> list[dict[str, Any]]:
         """All laws, oldest first."""

@@ -60,6 +60,7 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
 
 from . import db
+from .calibration_store import CalibrationStore
 from .db import ACCEPTED, DISMISSED, FAILED, RUNNING, SUCCESSFUL, TERMINAL, Job, JobCount, utcnow
 from .law_store import LawStore, ensure_in
 
@@ -430,6 +431,8 @@ class JobStore:
         self._write_lock = threading.RLock()
         #: the laws, in the same database (:mod:`floclab.service.law_store`)
         self.laws = LawStore(self.engine)
+        #: the calibrations, in the same database (:mod:`floclab.service.calibration_store`)
+        self.calibrations = CalibrationStore(self.engine)
         url = make_url(str(self.engine.url))
         on_file = url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:")
         #: the fast read path (SQLite files); None: reads go through SQLAlchemy
@@ -994,6 +997,10 @@ class JobStore:
             parent.worker_id = None
             parent.lease_expires = None
             parent.outputs = dict(outputs or {})
+            if reuse is not None:
+                parent.outputs["reused"] = sum(
+                    1 for j in records if (j.outputs or {}).get("reused_from")
+                )
             parent.updated = utcnow()
             s.flush()
             self._refresh_parent(s, parent_id)

@@ -77,6 +77,12 @@ class FittedLaw(BaseModel):
     n_max: PowerLaw
     b_low: PowerLaw = Field(description="|b| for St <= st_switch")
     b_high: PowerLaw = Field(description="|b| for St > st_switch")
+    cap_softness: float | None = Field(
+        None,
+        gt=0,
+        description="p of the box's soft bounds: N_max in a box of N particles is "
+        "((N_max^-p + N^-p)^(-1/p))^p + 1)^(1/p); None: the hard bounds min(max(N_max, 1), N)",
+    )
     deviation: dict | None = Field(None, description="fitting deviation on the runs")
     n_records: int | None = None
     excluded: list[dict] = Field(default_factory=list)
@@ -161,7 +167,15 @@ def b_coefficient(St, Co, D, phi, rho_s, W=0.0, *, a2=1.0, law: FittedLaw | None
 def _n_max_logs(logs, N, a1, law: FittedLaw, floor: bool = True):
     if not a1 > 0:
         raise ValueError(f"a1 must be positive, got {a1}")
-    value = np.exp(law.n_max.log_value(logs) + math.log(a1))
+    log_value = law.n_max.log_value(logs) + math.log(a1)
+    if law.cap_softness is not None:  # floclab's law: the box's bounds approached softly
+        p = law.cap_softness
+        if N is not None:
+            log_value = -np.logaddexp(-p * log_value, -p * np.log(np.asarray(N, dtype=float))) / p
+        if floor:
+            log_value = np.logaddexp(p * log_value, 0.0) / p
+        return np.exp(log_value)
+    value = np.exp(log_value)
     if N is not None:
         value = np.minimum(value, np.asarray(N, dtype=float))
     return np.maximum(value, 1.0) if floor else value
@@ -235,12 +249,16 @@ def predict_physical_arrays(
 
 
 def table1_warnings(values: dict[str, float]) -> list[str]:
-    """Messages for each input outside the paper's Table 1 range (extrapolation)."""
+    """Messages for each input outside the campaign's range (the paper's Table 1).
+
+    The laws were fitted on runs inside these ranges (the paper's 300 runs,
+    floclab's campaign): outside them a prediction is an extrapolation.
+    """
     msgs = []
     for key, (lo, hi) in TABLE1_RANGES.items():
         if key in values and not lo <= values[key] <= hi:
             msgs.append(
-                f"{key}={values[key]:.4g} is outside the paper's range {lo}-{hi}: "
-                "the law is extrapolated"
+                f"{key}={values[key]:.4g} is outside the campaign's range {lo}-{hi} "
+                "(the paper's Table 1): the law is extrapolated"
             )
     return msgs

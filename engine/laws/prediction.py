@@ -74,11 +74,27 @@ class PredictRequest(BaseModel):
         None, max_length=100_000, description="output times (s, or model units)"
     )
     n_t: int = Field(101, ge=2, le=100_000, description="points of the default time grid")
-    law: str = Field(
-        "paper", min_length=1, max_length=64, description="law id ('paper' or a stored fitted law)"
+    law: str | None = Field(
+        None,
+        min_length=1,
+        max_length=64,
+        description="law id ('paper', 'floclab' or a stored fitted law); default: the "
+        "calibration's law, else 'paper'",
     )
-    a1: float = Field(1.0, gt=0, le=1e6, description="N_max calibration factor")
-    a2: float = Field(1.0, gt=0, le=1e6, description="b calibration factor")
+    calibration: str | None = Field(
+        None,
+        min_length=1,
+        max_length=64,
+        description="id of a calibration (model 'paper') whose a1, a2 and law are used; "
+        "default: the law's calibration on the laboratory series when a1 and a2 are not "
+        "given; 'none' for a1 = a2 = 1 (the law as printed)",
+    )
+    a1: float | None = Field(
+        None, gt=0, le=1e6, description="N_max calibration factor (no calibration)"
+    )
+    a2: float | None = Field(
+        None, gt=0, le=1e6, description="b calibration factor (no calibration)"
+    )
     D_0: float | None = Field(
         None, gt=0, description="initial mean floc size (m, or units of L); default D_p"
     )
@@ -91,28 +107,117 @@ class PredictRequest(BaseModel):
         if self.t is not None:
             if len(self.t) == 0 or not all(math.isfinite(x) and x >= 0 for x in self.t):
                 raise ValueError("t must be a non-empty list of finite times >= 0")
+        explicit = self.a1 is not None or self.a2 is not None
+        if explicit and self.calibration not in (None, NO_CALIBRATION):
+            raise ValueError("give either a calibration or a1/a2, not both")
         return self
 
+    def law_id(self, calibration: dict | None = None) -> str:
+        """The law this request evaluates: its own, else its calibration's, else the paper's."""
+        if self.law is not None:
+            return self.law
+        if calibration is not None and calibration.get("law_id"):
+            return str(calibration["law_id"])
+        return "paper"
 
-def _resolve_law(request: PredictRequest, law: FittedLaw | None) -> FittedLaw:
+    def wants_default_calibration(self) -> bool:
+        """No coefficients and no calibration named: the law's laboratory calibration."""
+        return self.calibration is None and self.a1 is None and self.a2 is None
+
+
+#: ``calibration`` value for the uncalibrated law (a1 = a2 = 1)
+NO_CALIBRATION = "none"
+
+
+def calibration_coefficients(request: PredictRequest, calibration: dict | None) -> dict:
+    """a1, a2 and where they come from: {a1, a2, calibration (id or None), note}.
+
+    ``calibration``: the stored (or shipped) calibration the request names or
+    defaults to ({id, name, model, law_id, result}); None for explicit a1, a2
+    or the uncalibrated law.
+    """
+    law_id = request.law_id(calibration)
+    if calibration is not None:
+        if calibration.get("model") != "paper":
+            raise ValueError(
+                f"calibration {calibration['id']!r} calibrates the {calibration.get('model')} "
+                "model, not a flocculation law: use a calibration of model 'paper'"
+            )
+        if calibration.get("law_id") != law_id:
+            raise ValueError(
+                f"calibration {calibration['id']!r} was fitted with law "
+                f"{calibration.get('law_id')!r}, the request asks for law {law_id!r}"
+            )
+        coeffs = calibration["result"]["coefficients"]
+        return {
+            "a1": float(coeffs["a1"]),
+            "a2": float(coeffs["a2"]),
+            "calibration": calibration["id"],
+            "note": f"law {law_id!r} with calibration {calibration['id']!r} "
+            f"({calibration.get('name', '')}): a1 = {coeffs['a1']:.4g}, a2 = {coeffs['a2']:.4g}",
+        }
+    a1 = 1.0 if request.a1 is None else request.a1
+    a2 = 1.0 if request.a2 is None else request.a2
+    how = "given" if (request.a1 is not None or request.a2 is not None) else "uncalibrated"
+    return {
+        "a1": a1,
+        "a2": a2,
+        "calibration": None,
+        "note": f"law {law_id!r}, {how} a1 = {a1:.4g}, a2 = {a2:.4g} (no calibration)",
+    }
+
+
+def _resolve_law(law_id: str, law: FittedLaw | None) -> FittedLaw:
     if law is not None:
         return law
-    if request.law == "paper":
+    if law_id == "paper":
         return paper_law()
-    raise ValueError(f"law: {request.law!r} is not known here; pass its FittedLaw")
+    if law_id == "floclab":
+        from .. import shipped
+
+        return FittedLaw.model_validate(shipped.floclab_law_document()["law"])
+    raise ValueError(f"law: {law_id!r} is not known here; pass its FittedLaw")
 
 
-def predict(request: PredictRequest | dict, law: FittedLaw | None = None) -> dict:
+def _resolve_calibration(request: PredictRequest, calibration: dict | None) -> dict | None:
+    if calibration is not None or request.calibration == NO_CALIBRATION:
+        return calibration
+    from .. import shipped
+
+    if request.calibration is not None:
+        for item in shipped.calibrations():
+            if item["id"] == request.calibration:
+                return item
+        raise ValueError(f"calibration: {request.calibration!r} is not known here; pass it")
+    if request.wants_default_calibration():
+        return shipped.default_calibration(request.law_id())
+    return None
+
+
+def predict(
+    request: PredictRequest | dict,
+    law: FittedLaw | None = None,
+    calibration: dict | None = None,
+) -> dict:
     """Floc size versus time from the law, as a JSON-safe dict.
 
     Physical inputs: D_f_um [um] versus t_s [s], with the dimensionless inputs
     used, the scales L [m], U0 [m/s], T [s], N_max, b (model units) and
     b_per_s [1/s]. Dimensionless inputs: D_f in units of L versus model time.
-    ``warnings`` lists inputs outside the paper's Table 1 ranges.
+    ``law`` and ``calibration`` (a stored calibration dict) are what the
+    request names, resolved by the caller (the service's stores); left None,
+    the shipped ones are used ('paper', 'floclab', the laboratory-series
+    calibrations). Without a1, a2 or a calibration, the law's calibration
+    on the laboratory series applies (``calibration`` and ``note`` in the
+    result say which). ``warnings`` lists inputs outside the campaign's
+    (Table 1) range, where the law is extrapolated.
     """
     if not isinstance(request, PredictRequest):
         request = PredictRequest.model_validate(request)
-    law = _resolve_law(request, law)
+    calibration = _resolve_calibration(request, calibration)
+    coeffs = calibration_coefficients(request, calibration)
+    law = _resolve_law(request.law_id(calibration), law)
+    a1, a2 = coeffs["a1"], coeffs["a2"]
     if request.physical is not None:
         p = request.physical
         dim = units.to_dimensionless(
@@ -134,8 +239,8 @@ def predict(request: PredictRequest | dict, law: FittedLaw | None = None) -> dic
         assert d is not None  # the request's validator asks for exactly one kind
         inputs = {k: getattr(d, k) for k in ("St", "Co", "D", "phi", "rho_s", "W")}
         T, D_p, cap = 1.0, d.D, d.N
-    nmax = float(n_max(**inputs, N=cap, a1=request.a1, law=law))
-    b = float(b_coefficient(**inputs, a2=request.a2, law=law))
+    nmax = float(n_max(**inputs, N=cap, a1=a1, law=law))
+    b = float(b_coefficient(**inputs, a2=a2, law=law))
     n_int = 1.0 if request.D_0 is None else (request.D_0 / D_p) ** request.n_f
     if n_int < 1.0:
         raise ValueError(f"D_0={request.D_0} is smaller than the primary particle D_p={D_p}")
@@ -147,10 +252,13 @@ def predict(request: PredictRequest | dict, law: FittedLaw | None = None) -> dic
         t_model = np.linspace(0.0, max(span, 1.0) / abs(b), request.n_t)
     nb = nbar(t_model, nmax, b, n_int)
     d_f = floc_diameter(nb, D_p, request.n_f)
+    warnings = table1_warnings(inputs)
     out = {
         "law": law.id,
-        "a1": request.a1,
-        "a2": request.a2,
+        "calibration": coeffs["calibration"],
+        "a1": a1,
+        "a2": a2,
+        "note": coeffs["note"],
         "n_f": request.n_f,
         "dimensionless": {k: float(v) for k, v in inputs.items()},
         "N_int": float(n_int),
@@ -158,7 +266,8 @@ def predict(request: PredictRequest | dict, law: FittedLaw | None = None) -> dic
         "b": b,
         "t": t_model.tolist(),
         "Nbar": nb.tolist(),
-        "warnings": table1_warnings(inputs),
+        "warnings": warnings,
+        "in_campaign_range": not warnings,
     }
     if request.physical is not None:
         out.update(

@@ -1,6 +1,9 @@
-"""Flocculation laws: the paper's (always there) and those refitted by fit-law jobs."""
+"""Flocculation laws: the paper's and floclab's (always there), those refitted by fit-law jobs,
+and the comparison of the law's exponents by three routes."""
 
 from __future__ import annotations
+
+from typing import Any
 
 from fastapi import APIRouter
 
@@ -10,6 +13,9 @@ from .links import job_href
 from .models import JSON, Law, LawList, LawSummary, Link
 
 router = APIRouter(tags=["laws"])
+
+#: parts of a law, in the order they are shown
+PARTS = ("n_max", "b_low", "b_high")
 
 
 def _links(law: dict) -> list[Link]:
@@ -31,6 +37,35 @@ def _summary(law: dict) -> LawSummary:
     )
 
 
+def beside_paper(body: dict) -> dict[str, Any]:
+    """This law's prefactors and exponents (with 95 % intervals) next to the paper's."""
+    from floclab.engine.laws import INPUTS, paper_law
+
+    paper = paper_law().model_dump(mode="json")
+    out: dict[str, Any] = {}
+    for part in PARTS:
+        mine = body.get(part) or {}
+        ref = paper[part]
+        ci = mine.get("exponents_ci") or {}
+        out[part] = {
+            "prefactor": {
+                "value": mine.get("prefactor"),
+                "ci": mine.get("prefactor_ci"),
+                "paper": ref["prefactor"],
+            },
+            "exponents": {
+                k: {
+                    "value": (mine.get("exponents") or {}).get(k),
+                    "ci": None if k in (mine.get("fixed") or []) else ci.get(k),
+                    "fixed": k in (mine.get("fixed") or []),
+                    "paper": ref["exponents"][k],
+                }
+                for k in INPUTS
+            },
+        }
+    return out
+
+
 @router.get("/laws", response_model=LawList, summary="List the flocculation laws (oldest first)")
 def list_laws(store: StoreDep) -> LawList:
     return LawList(
@@ -40,9 +75,20 @@ def list_laws(store: StoreDep) -> LawList:
 
 
 @router.get(
+    "/laws/comparison",
+    summary="The law's exponents by three routes (paper, one-at-a-time, hypercube) and "
+    "floclab's, with intervals and each law's fitting deviation on the campaign",
+)
+def law_comparison() -> dict[str, Any]:
+    from floclab.service.law_store import shipped_comparison
+
+    return shipped_comparison()
+
+
+@router.get(
     "/laws/{law_id}",
     response_model=Law,
-    summary="One law with its coefficients",
+    summary="One law with its coefficients, beside the paper's",
     responses={404: {"model": problems.ProblemDocument, "description": "no such law"}},
 )
 def get_law(law_id: str, store: StoreDep) -> Law:
@@ -50,4 +96,4 @@ def get_law(law_id: str, store: StoreDep) -> Law:
     if law is None:
         known = ", ".join(item["id"] for item in store.laws.list())
         raise problems.not_found(f"there is no law {law_id!r}; the laws are {known}")
-    return Law(**_summary(law).model_dump(), law=law["body"])
+    return Law(**_summary(law).model_dump(), law=law["body"], besidePaper=beside_paper(law["body"]))

@@ -170,6 +170,11 @@ class LawSummary(Document):
 
 class Law(LawSummary):
     law: dict[str, Any] = Field(description="coefficients, exponents, uncertainties, deviation")
+    besidePaper: dict[str, Any] | None = Field(
+        None,
+        description="per part (n_max, b_low, b_high) and input: this law's exponent, its 95 % "
+        "interval and the paper's; prefactors likewise",
+    )
 
 
 class LawList(Document):

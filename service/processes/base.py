@@ -109,13 +109,30 @@ class JobContext:
         else:
             self.laws.append(law)
 
-    def spawn_children(self, children: list[tuple[str, dict]], outputs: dict | None = None):
+    def spawn_children(
+        self,
+        children: list[tuple[str, dict]],
+        outputs: dict | None = None,
+        *,
+        reuse: bool = False,
+    ):
         """Queue child jobs and hand this job's status over to them (sweeps).
 
         After this the worker does not complete the job: the store derives
-        it from the children (see JobStore.spawn_children).
+        it from the children (see JobStore.spawn_children). With ``reuse``,
+        a child whose scene was already run successfully takes that run's
+        outputs and trajectory at once (floclab.service.reuse).
         """
-        records = self.store.spawn_children(self.job_id, self.worker_id, children, outputs=outputs)
+        link = None
+        if reuse:
+            from ..reuse import link_trajectory
+
+            def link(source_id: str, job_id: str) -> bool:
+                return link_trajectory(self.data_dir, source_id, job_id)
+
+        records = self.store.spawn_children(
+            self.job_id, self.worker_id, children, outputs=outputs, reuse=link
+        )
         self.detached = True
         return records
 

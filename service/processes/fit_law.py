@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import uuid
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -19,10 +19,17 @@ def fit_law_id(job_id: str) -> str:
 
 
 class FitOptions(BaseModel):
-    """The options of the fit (engine.laws.refit_law), bounded."""
+    """The options of the fit, bounded.
+
+    ``method``: 'floclab' (engine.law_forms.fit_floclab_law: N_max fitted
+    through the box's soft cap, every run counted; the method of floclab's
+    law) or 'exclusion' (engine.laws.refit_law: least squares with the runs
+    at the box's bounds dropped, the paper's form as first refitted).
+    """
 
     model_config = ConfigDict(extra="forbid")
 
+    method: Literal["floclab", "exclusion"] = Field("floclab", description="how N_max is fitted")
     n_boot: int = Field(200, ge=0, le=10_000, description="bootstrap resamples of the runs")
     seed: int = Field(0, ge=0, le=2**63 - 1, description="seed of the bootstrap")
 
@@ -128,10 +135,15 @@ def execute(inputs: dict, ctx: JobContext) -> dict:
     law_id = fit_law_id(ctx.job_id) if ctx.job_id is not None else str(uuid.uuid4())
     options = {
         "description": name,
-        **request.options.model_dump(exclude_unset=True),
+        **request.options.model_dump(exclude_unset=True, exclude={"method"}),
         "law_id": law_id,
     }
-    body = to_json(laws.refit_law(records, **options))
+    if request.options.method == "floclab":
+        from floclab.engine.law_forms import fit_floclab_law
+
+        body = to_json(fit_floclab_law(records, **options))
+    else:
+        body = to_json(laws.refit_law(records, **options))
     if ctx.cancelled():  # dismissed or lost during the fit: store nothing
         raise JobStopped("the fit finished but the job is no longer this worker's")
     ctx.store_law(law_id, name, body)  # stored when (and only if) the job completes
@@ -147,8 +159,9 @@ def execute(inputs: dict, ctx: JobContext) -> dict:
 PROCESS = Process(
     id="fit-law",
     title="Refit the flocculation law",
-    description="Fit the paper's law (N_max and b power laws) to finished sweeps or runs "
-    "and store it as a law.",
+    description="Fit the flocculation law (N_max and b power laws, bootstrap intervals, "
+    "fitting deviation) to finished sweeps or runs and store it as a law; N_max through the "
+    "box's soft cap (method 'floclab') or with the bounded runs dropped ('exclusion').",
     version="1.0.0",
     inputs_ref="floclab.service.processes.fit_law:FitLawRequest",
     execute=execute,

@@ -1,4 +1,12 @@
-"""``predict``: evaluate a flocculation law (the paper's or a stored one); may run inline."""
+"""``predict``: evaluate a flocculation law with a calibration; may run inline.
+
+The law is the request's (``paper``, ``floclab`` or a stored fitted law),
+else its calibration's; a1 and a2 come from the calibration the request
+names, else from the law's default calibration on the laboratory series
+(``lab-<law>``, :mod:`floclab.service.calibration_store`), unless the
+request gives a1/a2 or ``calibration: "none"``. The result's ``note`` says
+which law and calibration produced it.
+"""
 
 from __future__ import annotations
 
@@ -24,21 +32,53 @@ def _first_non_finite(result: dict) -> str | None:
     return None
 
 
+def _stored_law(store, law_id: str):
+    from floclab.engine import laws
+
+    if law_id == "paper" or store is None:
+        return None
+    stored = store.laws.get(law_id)
+    if stored is None:
+        known = ", ".join(item["id"] for item in store.laws.list()) or "none"
+        raise ValueError(f"law: no law with id {law_id!r}; known laws: {known}")
+    return laws.FittedLaw.model_validate(stored["body"])
+
+
+def _stored_calibration(store, request) -> dict | None:
+    from floclab.engine.laws.prediction import NO_CALIBRATION
+
+    from ..calibration_store import default_calibration_id
+
+    if store is None or request.calibration == NO_CALIBRATION:
+        return None
+    if request.calibration is not None:
+        cal = store.calibrations.get(request.calibration)
+        if cal is None:
+            known = ", ".join(c["id"] for c in store.calibrations.list()) or "none"
+            raise ValueError(
+                f"calibration: no calibration with id {request.calibration!r}; known: {known}"
+            )
+        return cal
+    if request.wants_default_calibration():
+        return store.calibrations.get(default_calibration_id(request.law_id()))
+    return None
+
+
 def execute(inputs: dict, ctx: JobContext) -> dict:
     from floclab.engine import laws
 
     request = laws.PredictRequest.model_validate(inputs)
-    law = None
-    if request.law != "paper" and ctx.store is not None:
-        stored = ctx.store.laws.get(request.law)
-        if stored is None:
-            known = ", ".join(item["id"] for item in ctx.store.laws.list()) or "none"
-            raise ValueError(f"law: no law with id {request.law!r}; known laws: {known}")
-        law = laws.FittedLaw.model_validate(stored["body"])
+    calibration = _stored_calibration(ctx.store, request)
+    law = _stored_law(ctx.store, request.law_id(calibration))
+    if ctx.store is not None and calibration is None and request.wants_default_calibration():
+        # a stored law without a laboratory calibration: the law as fitted, said so
+        from floclab.engine.laws.prediction import NO_CALIBRATION
+
+        request = request.model_copy(update={"calibration": NO_CALIBRATION})
     import numpy as np
 
     with np.errstate(all="ignore"):  # overflow is caught below, with the output named
-        result = to_json(laws.predict(request, law=law))
+        result = to_json(laws.predict(request, law=law, calibration=calibration))
     bad = _first_non_finite(result)
     if bad is not None:  # e.g. a power law evaluated far outside its data: inf or 0 * inf
         raise ValueError(
@@ -52,8 +92,9 @@ PROCESS = Process(
     id="predict",
     title="Predict floc size",
     description="Evaluate a flocculation law for given conditions (physical or "
-    "dimensionless); fast, may run synchronously.",
-    version="1.0.0",
+    "dimensionless) with a calibration (default: the law's on the laboratory series); "
+    "fast, may run synchronously.",
+    version="1.1.0",
     inputs_ref="floclab.engine.laws:PredictRequest",
     execute=execute,
     sync=True,

@@ -59,15 +59,19 @@ def execute(inputs: dict, ctx: JobContext) -> dict:
     """Expand the sweep and queue one simulate child per scene.
 
     The parent is then released (no worker waits on it); the store derives
-    its progress and status from the children.
+    its progress and status from the children. A child whose scene (content
+    key) was already run successfully takes that run's outputs at once
+    instead of being queued (the parent's ``outputs.reused`` counts them), so a sweep
+    that repeats earlier runs only computes the missing ones.
     """
     from floclab.engine.sweep import SweepRequest, expand
 
     request = SweepRequest.model_validate(inputs)
     scenes = expand(request)
     children = [("simulate", s.model_dump(mode="json")) for s in scenes]
-    ctx.spawn_children(children, outputs={"n_runs": len(children)})
-    return {"n_runs": len(children)}
+    records = ctx.spawn_children(children, outputs={"n_runs": len(children)}, reuse=True)
+    reused = sum(1 for r in records if (r.outputs or {}).get("reused_from"))
+    return {"n_runs": len(children), "reused": reused}
 
 
 PROCESS = Process(

@@ -537,19 +537,36 @@ def test_token_guards_every_write_and_leaves_reads_open(tmp_path):
 
 
 # ---------------------------------------------------------------------- laws
-def test_paper_law_is_always_there(client):
+def test_paper_and_floclab_laws_are_always_there(client):
     laws = client.get("/laws").json()["laws"]
-    assert [law["id"] for law in laws] == ["paper"]
+    assert [law["id"] for law in laws] == ["paper", "floclab"]
     law = client.get("/laws/paper").json()
     assert law["law"]["n_max"]["prefactor"] == 8.5
     assert law["law"]["b_low"]["exponents"]["St"] == 0.36
     assert "paper" in assert_problem(client.get("/laws/nope"), 404)["detail"]
+    # floclab's law, shipped with the package, beside the paper's
+    from floclab.engine import shipped
+
+    ours = client.get("/laws/floclab").json()
+    assert ours["law"] == shipped.floclab_law_document()["law"]
+    co = ours["besidePaper"]["n_max"]["exponents"]["Co"]
+    assert co["paper"] == 0.58 and co["value"] == ours["law"]["n_max"]["exponents"]["Co"]
+    assert co["ci"][0] <= co["value"] <= co["ci"][1]
+    comparison = client.get("/laws/comparison").json()
+    assert [law["name"] for law in comparison["laws"]][:3] == [
+        "paper",
+        "one-at-a-time",
+        "hypercube",
+    ]
 
 
-def test_paper_law_is_not_duplicated_by_a_restart(settings):
+def test_shipped_laws_are_not_duplicated_by_a_restart(settings):
     for _ in range(2):
         with TestClient(create_app(settings)) as client:
-            assert [law["id"] for law in client.get("/laws").json()["laws"]] == ["paper"]
+            ids = [law["id"] for law in client.get("/laws").json()["laws"]]
+            assert ids == ["paper", "floclab"]
+            cals = [c["id"] for c in client.get("/calibrations").json()["calibrations"]]
+            assert len(cals) == len(set(cals)) == 4
 
 
 # --------------------------------------------------------- a job run to its end

@@ -42,9 +42,13 @@ def test_migrate_creates_schema_and_is_idempotent(url):
     engine = db.make_engine(url)
     try:
         tables = set(inspect(engine).get_table_names())
-        assert {"jobs", "laws", "alembic_version"} <= tables
+        assert {"jobs", "laws", "calibrations", "alembic_version"} <= tables
+        from alembic.script import ScriptDirectory
+
+        head = ScriptDirectory.from_config(db._alembic_config(url)).get_current_head()
+        assert head is not None and head != "0001"
         with engine.connect() as conn:
-            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0002"
+            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == head
             assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
             assert conn.execute(text("PRAGMA busy_timeout")).scalar() == db.BUSY_TIMEOUT_MS
     finally:

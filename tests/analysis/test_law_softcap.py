@@ -1,7 +1,7 @@
-"""floclab's law: the censored (Tobit) fit of N_max against the exclusion refit.
+"""floclab's law: the soft-cap fit of N_max against the exclusion refit.
 
 Synthetic campaigns drawn from a known power law, observed through a finite
-box, so the true exponents are known: the censored fit must recover them,
+box, so the true exponents are known: the soft-cap fit must recover them,
 and the exclusion refit (engine.laws.refit_law) must show the flattening
 that made the first hypercube trial refit Co at 0.02. The box saturates
 softly, as the one-at-a-time runs show (paper case, St = 2.3: the law's
@@ -17,7 +17,7 @@ import math
 import numpy as np
 import pytest
 from floclab.engine import laws
-from floclab.engine.law_forms import censored_power_fit, fit_floclab_law
+from floclab.engine.law_forms import fit_floclab_law, soft_cap, soft_cap_power_fit
 from floclab.engine.sweep import expand
 
 TRUE = {"St": 0.65, "Co": 0.58, "D": -2.9, "phi": 0.39, "rho_s": -0.49, "W1": -0.38}
@@ -78,34 +78,62 @@ def test_the_box_censors_a_large_share_of_the_hypercube(records):
     assert near_cap + near_floor > 0.3
 
 
+def test_soft_cap_bounds_the_law_between_1_and_N():
+    ln_law = np.log([1e-3, 1.0, 10.0, 50.0, 1e4])
+    seen = np.exp(soft_cap(ln_law, math.log(50.0), 2.0))
+    assert np.all(np.diff(seen) > 0)  # monotone: more law, more seen
+    assert seen[0] == pytest.approx(1.0, abs=1e-3) and seen[-1] == pytest.approx(50.0, rel=1e-3)
+    # by hand: (10^-2 + 50^-2)^(-1/2) = 9.806, then (9.806^2 + 1)^(1/2) = 9.857
+    assert seen[2] == pytest.approx(math.sqrt(1 / (1e-2 + 50.0**-2) + 1), rel=1e-12)
+    assert seen[2] == pytest.approx(9.857, abs=1e-3)
+    # p -> infinity is the paper's hard bound
+    hard = np.exp(soft_cap(ln_law, math.log(50.0), 200.0))
+    assert hard == pytest.approx(np.clip(np.exp(ln_law), 1, 50), rel=0.01)
+
+
 def test_exclusion_refit_flattens_the_exponents(records):
     law = laws.refit_law(records, n_boot=0)
-    # dropping the runs at the bounds selects on N_max: Co and St lose most of their slope
-    assert law.n_max.exponents["Co"] < 0.5 * TRUE["Co"]
-    assert law.n_max.exponents["St"] < 0.5 * TRUE["St"]
+    # the near-bound runs it keeps follow N, not the inputs: Co and St lose about half
+    assert law.n_max.exponents["Co"] < 0.6 * TRUE["Co"]
+    assert law.n_max.exponents["St"] < 0.6 * TRUE["St"]
 
 
-def test_censored_fit_recovers_the_true_exponents(records):
+def test_soft_cap_fit_recovers_the_true_exponents(records):
     cols = laws.records_to_columns(records)
-    power, info = censored_power_fit(cols, n_boot=40)
+    power, p, info = soft_cap_power_fit(cols, n_boot=30)
     for k, v in TRUE.items():
-        assert power.exponents[k] == pytest.approx(v, abs=0.12), k
+        assert power.exponents[k] == pytest.approx(v, abs=0.1), k
         lo, hi = power.exponents_ci[k]
-        assert lo <= power.exponents[k] <= hi
-    assert power.prefactor == pytest.approx(PREFACTOR, rel=0.35)
-    assert info["sigma_log"] == pytest.approx(SIGMA, rel=0.3)
-    assert info["n_censored_at_cap"] + info["n_censored_no_aggregation"] > 0.3 * len(records)
+        assert lo <= power.exponents[k] <= hi and hi - lo < 0.5
+    assert power.prefactor == pytest.approx(PREFACTOR, rel=0.3)
+    assert p == pytest.approx(SOFT, rel=0.2)
+    lo, hi = info["p_ci"]
+    assert lo < p < hi
+    # the scatter the box shows: below the law's (the bounds compress it), same order
+    assert 0.4 * SIGMA < info["rms_log"] < SIGMA
+    assert info["n_runs"] == len(records)  # none excluded
 
 
 def test_floclab_law_predicts_the_campaign_within_30_percent(records):
     law = fit_floclab_law(records, n_boot=0)
+    assert law.cap_softness == pytest.approx(SOFT, rel=0.2)
     cols = laws.records_to_columns(records)
     args = [cols[k] for k in ("St", "Co", "D", "phi", "rho_s", "W")]
     pred = laws.n_max(*args, N=cols["N"], law=law)
     sim = cols["N"] / cols["n_f_min"]
     share = np.mean(np.abs(pred / sim - 1) <= 0.3)
-    # scatter sigma = 0.15 puts ~95 % of the uncensored runs within +-30 %
+    # scatter sigma = 0.15 puts ~90 % of the runs within +-30 %
     assert share > 0.85
     refit = laws.refit_law(records, n_boot=0)
     pred_refit = laws.n_max(*args, N=cols["N"], law=refit)
-    assert share > np.mean(np.abs(pred_refit / sim - 1) <= 0.3)
+    assert share > np.mean(np.abs(pred_refit / sim - 1) <= 0.3) + 0.1
+    # without N (a suspension) the law is the unbounded power law, floored softly at 1
+    free = laws.n_max(0.1, 5e-4, 0.1, 0.065, 1.0, 0.0, law=law)
+    bare = law.n_max.prefactor * 0.1 ** law.n_max.exponents["St"]
+    assert free > 1 and free == pytest.approx(
+        bare
+        * (5e-4) ** law.n_max.exponents["Co"]
+        * 0.1 ** law.n_max.exponents["D"]
+        * 0.065 ** law.n_max.exponents["phi"],
+        rel=0.05,
+    )
