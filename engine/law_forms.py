@@ -202,26 +202,34 @@ def fit_floclab_law(
     branches and their exclusions come from refit_law. The deviation is
     recomputed for the whole law.
     """
-    base = laws.refit_law(records, n_boot=n_boot, seed=seed, law_id=law_id, description=description)
+    from .laws.refit import refit_b_branches
+
+    if n_boot < 0:
+        raise ValueError(f"n_boot must be >= 0, got {n_boot}")
     cols = laws.records_to_columns(records)
-    rng = np.random.default_rng(seed + 1)
+    _, keep_b, excluded = laws.exclusion_masks(cols)
+    rng = np.random.default_rng(seed)
+    branches, b_notes = refit_b_branches(cols, keep_b, n_boot=n_boot, rng=rng)
     n_max, p, info = soft_cap_power_fit(cols, n_boot=n_boot, rng=rng)
     p_ci = info["p_ci"]
-    notes = list(base.notes) + [
+    notes = b_notes + [
         f"N_max: least squares of ln(N / N_f,min) through the box's soft cap over all "
         f"{info['n_runs']} runs (none excluded), p = {p:.3g}"
         + (f" (95 % {p_ci[0]:.3g}-{p_ci[1]:.3g})" if p_ci else "")
         + (" (held: too few runs to fit it)" if info["p_held"] else "")
         + f"; rms of ln N_max {info['rms_log']:.3f}",
     ]
-    law = base.model_copy(
-        update={
-            "n_max": n_max,
-            "cap_softness": p,
-            "description": description or f"floclab's law, fitted on {len(records)} runs",
-            "notes": notes,
-            "excluded": [e for e in base.excluded if e["fits"] != ["N_max"]],
-        }
+    law = laws.FittedLaw(
+        id=law_id,
+        description=description or f"floclab's law, fitted on {len(records)} runs",
+        n_max=n_max,
+        b_low=branches["b_low"],
+        b_high=branches["b_high"],
+        cap_softness=p,
+        n_records=len(records),
+        # every run counts for N_max; only b excludes (no decay, no aggregation)
+        excluded=[{**e, "fits": ["b"]} for e in excluded if "b" in e["fits"]],
+        notes=notes,
     )
     law.deviation = laws.law_deviation(law, records)
     return law

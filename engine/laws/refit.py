@@ -211,6 +211,33 @@ def exclusion_masks(cols):
     return keep_n, keep_b, excluded
 
 
+def refit_b_branches(
+    cols: dict[str, np.ndarray],
+    keep_b: np.ndarray,
+    *,
+    n_boot: int,
+    rng: np.random.Generator,
+    st_switch: float = ST_SWITCH,
+) -> tuple[dict[str, PowerLaw], list[str]]:
+    """|b| of the kept runs as two power laws (St <= st_switch, above), with notes.
+
+    A branch with too few usable runs keeps the paper's and says so.
+    """
+    base = paper_law()
+    branches, notes = {}, []
+    for name, mask in (("b_low", cols["St"] <= st_switch), ("b_high", cols["St"] > st_switch)):
+        idx = np.flatnonzero(keep_b & mask)
+        try:
+            if idx.size == 0:
+                raise ValueError("no usable runs")
+            y = np.log(-cols["b"][idx])
+            branches[name] = _fit_power_law(_design(cols, idx), y, getattr(base, name), n_boot, rng)
+        except ValueError as err:
+            branches[name] = getattr(base, name)
+            notes.append(f"{name} kept at the paper's branch ({idx.size} usable runs: {err})")
+    return branches, notes
+
+
 def refit_law(
     records: Sequence[dict],
     *,
@@ -244,17 +271,8 @@ def refit_law(
         raise ValueError("records: no run is usable for the N_max fit (see exclusions)")
     y_n = np.log(cols["N"][idx_n] / cols["n_f_min"][idx_n])
     law_n = _fit_power_law(_design(cols, idx_n), y_n, base.n_max, n_boot, rng)
-    branches = {}
-    for name, mask in (("b_low", cols["St"] <= st_switch), ("b_high", cols["St"] > st_switch)):
-        idx = np.flatnonzero(keep_b & mask)
-        try:
-            if idx.size == 0:
-                raise ValueError("no usable runs")
-            y = np.log(-cols["b"][idx])
-            branches[name] = _fit_power_law(_design(cols, idx), y, getattr(base, name), n_boot, rng)
-        except ValueError as err:
-            branches[name] = getattr(base, name)
-            notes.append(f"{name} kept at the paper's branch ({idx.size} usable runs: {err})")
+    branches, b_notes = refit_b_branches(cols, keep_b, n_boot=n_boot, rng=rng, st_switch=st_switch)
+    notes += b_notes
     law = FittedLaw(
         id=law_id,
         description=description or f"refit on {len(records)} runs",

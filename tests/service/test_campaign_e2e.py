@@ -33,8 +33,9 @@ from floclab.service.client import Client
 
 pytestmark = pytest.mark.slow
 
-#: the reduced campaign: 3 points x 2 seeds over Table 1, short runs
-POINTS, SEEDS, T_END = 3, 2, 4.0
+#: the reduced campaign: 5 points x 2 seeds over Table 1 (10 runs: enough to fit 7
+#: coefficients of N_max), short runs
+POINTS, SEEDS, T_END = 5, 2, 4.0
 FIRST_TIMEOUT = 300
 TIMEOUT = 180
 
@@ -189,7 +190,7 @@ def test_fit_law_on_the_campaign_and_predict_with_it(client, campaign):
     job_id, _ = campaign
     fit = client.submit("fit-law", {"job_ids": [job_id], "options": {"n_boot": 20}})["jobID"]
     info = client.wait(fit, timeout=TIMEOUT, poll=0.2)
-    assert info["status"] == "successful", info
+    assert info["status"] == "successful", info["message"]
     law_id = client.results(fit)["law_id"]
     law = client.law(law_id)
     assert law["law"]["n_records"] == POINTS * SEEDS
