@@ -58,6 +58,21 @@ def soft_cap(log_n_max, log_N, p: float, *, floor: bool = True):
     return m
 
 
+def paper_case_logs() -> dict[str, float]:
+    """ln-inputs of the paper case (N = 50, D = 0.1 in a 2 x 2 box; W + 1 = 1)."""
+    from .campaign import PAPER_CASE
+
+    phi = math.pi * PAPER_CASE["N"] * PAPER_CASE["D"] ** 2 / 24.0
+    return {
+        "St": math.log(PAPER_CASE["St"]),
+        "Co": math.log(PAPER_CASE["Co"]),
+        "D": math.log(PAPER_CASE["D"]),
+        "phi": math.log(phi),
+        "rho_s": math.log(PAPER_CASE["rho_s"]),
+        "W1": math.log1p(PAPER_CASE["W"]),
+    }
+
+
 def _soft_design(cols):
     logs = {
         "St": np.log(cols["St"]),
@@ -76,13 +91,21 @@ def soft_cap_power_fit(
     n_boot: int = 200,
     rng: np.random.Generator | None = None,
     base: laws.PowerLaw | None = None,
+    interactions: Sequence[str] = (),
+    center: dict[str, float] | None = None,
+    ridge: float = 0.0,
 ) -> tuple[laws.PowerLaw, float, dict]:
     """Fit ln(N / N_f,min) = soft_cap(ln A + sum e_k ln x_k, ln N, p) by least squares.
 
     Every run counts (none is at an excluded bound: the soft cap describes
-    the runs at one floc and those without aggregation). Returns the
-    PowerLaw of the law's (uncapped) N_max with bootstrap 95 % intervals,
-    the fitted softness p, and a dict (p's interval, rms of ln N_max).
+    the runs at one floc and those without aggregation). ``interactions``
+    ('a*b' keys) add products of centred ln-inputs (ln a - m_a)(ln b - m_b),
+    m = ``center`` (ln-inputs; default the paper case), so that the
+    exponents are the local ones at the centre; ``ridge`` > 0 shrinks their
+    coefficients (penalty ridge * c^2 per term). Returns the PowerLaw of the
+    law's (uncapped) N_max with bootstrap 95 % intervals of the prefactor and
+    exponents, the fitted softness p, and a dict (p's interval, rms of ln
+    N_max).
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     base = base if base is not None else laws.paper_law().n_max
@@ -94,7 +117,19 @@ def soft_cap_power_fit(
     offset = np.zeros(n)
     for k in fixed:
         offset = offset + base.exponents[k] * logs[k]
-    X = np.column_stack([np.ones(n)] + [logs[k] for k in free])
+    if center is None:
+        center = paper_case_logs()
+    pairs = [tuple(key.split("*")) for key in interactions]
+    for a, b in pairs:
+        if a not in free or b not in free:
+            raise ValueError(f"interaction {a}*{b}: both inputs must vary over the runs")
+    n_main = 1 + len(free)
+    X = np.column_stack(
+        [np.ones(n)]
+        + [logs[k] for k in free]
+        + [(logs[a] - center[a]) * (logs[b] - center[b]) for a, b in pairs]
+    )
+    penalty = math.sqrt(ridge) if ridge > 0 else 0.0
     if n < X.shape[1] + 1:
         raise ValueError(
             f"{n} runs cannot determine {X.shape[1]} coefficients (prefactor and exponents of "
@@ -109,7 +144,10 @@ def soft_cap_power_fit(
         # held exponents (offset) enter inside the cap, like the fitted ones
         p_ = P_DEFAULT if hold_p else math.exp(q[-1])
         beta = q if hold_p else q[:-1]
-        return soft_cap(X_ @ beta + off_, lnN_, p_) - y_
+        r = soft_cap(X_ @ beta + off_, lnN_, p_) - y_
+        if penalty:
+            r = np.concatenate([r, penalty * beta[n_main:]])
+        return r
 
     # start: the runs clear of both bounds by least squares, p = 2
     clear = (cols["n_f_min"] > 3.0) & (cols["n_f_min"] < 0.5 * N)
@@ -130,7 +168,7 @@ def soft_cap_power_fit(
     )
     q = res.x
     dof = max(n - q.size, 1)
-    rms = float(np.sqrt(np.mean(res.fun**2)))
+    rms = float(np.sqrt(np.mean(res.fun[:n] ** 2)))
     try:
         cov = (2 * res.cost / dof) * np.linalg.inv(res.jac.T @ res.jac)
         se = np.sqrt(np.clip(np.diag(cov), 0, None))
@@ -164,7 +202,10 @@ def soft_cap_power_fit(
     se_d.update(
         {k: float(se[j + 1]) if math.isfinite(se[j + 1]) else 0.0 for j, k in enumerate(free)}
     )
+    inter = {f"{a}*{b}": float(q[n_main + j]) for j, (a, b) in enumerate(pairs)}
     power = laws.PowerLaw(
+        interactions=inter or None,
+        interaction_center={k: float(center[k]) for k in laws.INPUTS} if inter else None,
         prefactor=float(np.exp(q[0])),
         exponents={k: exps[k] for k in laws.INPUTS},
         prefactor_ci=pref_ci,
@@ -193,6 +234,8 @@ def fit_floclab_law(
     description: str = "",
     n_boot: int = 200,
     seed: int = 0,
+    interactions: Sequence[str] = (),
+    ridge: float = 0.0,
 ) -> laws.FittedLaw:
     """floclab's law from per-run records: N_max through the box's soft cap, the paper's b fit.
 
@@ -200,7 +243,8 @@ def fit_floclab_law(
     over every run (the law's ``cap_softness`` is the fitted p, so a
     simulation's N_max is predicted through the same soft cap); the b
     branches and their exclusions come from refit_law. The deviation is
-    recomputed for the whole law.
+    recomputed for the whole law. ``interactions`` and ``ridge``: see
+    :func:`soft_cap_power_fit` (none by default: the paper's product form).
     """
     from .laws.refit import refit_b_branches
 
@@ -210,7 +254,9 @@ def fit_floclab_law(
     _, keep_b, excluded = laws.exclusion_masks(cols)
     rng = np.random.default_rng(seed)
     branches, b_notes = refit_b_branches(cols, keep_b, n_boot=n_boot, rng=rng)
-    n_max, p, info = soft_cap_power_fit(cols, n_boot=n_boot, rng=rng)
+    n_max, p, info = soft_cap_power_fit(
+        cols, n_boot=n_boot, rng=rng, interactions=interactions, ridge=ridge
+    )
     p_ci = info["p_ci"]
     notes = b_notes + [
         f"N_max: least squares of ln(N / N_f,min) through the box's soft cap over all "

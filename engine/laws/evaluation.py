@@ -49,11 +49,26 @@ class PowerLaw(BaseModel):
     source: Literal["paper", "refit"] = "paper"
     n_runs: int | None = None
     rms_log: float | None = Field(None, description="rms residual of ln(value)")
+    interactions: dict[str, float] | None = Field(
+        None,
+        description="coefficients c of products of ln-inputs, keyed 'a*b' (a, b in INPUTS, "
+        "a == b for a square): ln(value) += c (ln a - m_a)(ln b - m_b) with m the "
+        "``interaction_center``; None: a pure power law",
+    )
+    interaction_center: dict[str, float] | None = Field(
+        None,
+        description="ln-inputs m_k the interactions are centred on (the exponents are then the "
+        "local exponents there); None: 0",
+    )
 
     @model_validator(mode="after")
     def _keys(self) -> PowerLaw:
         if set(self.exponents) != set(INPUTS):
             raise ValueError(f"exponents must have exactly the keys {INPUTS}")
+        for key in self.interactions or {}:
+            a, _, b = key.partition("*")
+            if a not in INPUTS or b not in INPUTS:
+                raise ValueError(f"interactions: {key!r} is not 'a*b' with a, b in {INPUTS}")
         return self
 
     def log_value(self, logs: dict[str, np.ndarray]) -> np.ndarray:
@@ -63,7 +78,21 @@ class PowerLaw(BaseModel):
             e = self.exponents[key]
             if e != 0.0:
                 out = out + e * logs[key]
+        m = self.interaction_center or {}
+        for key, c in (self.interactions or {}).items():
+            a, _, b = key.partition("*")
+            out = out + c * (logs[a] - m.get(a, 0.0)) * (logs[b] - m.get(b, 0.0))
         return np.asarray(out, dtype=float)
+
+    def local_exponents(self, logs: dict[str, float]) -> dict[str, float]:
+        """d ln(value) / d ln(x_k) at one point: the exponents, plus interactions there."""
+        out = dict(self.exponents)
+        m = self.interaction_center or {}
+        for key, c in (self.interactions or {}).items():
+            a, _, b = key.partition("*")
+            out[a] += c * (logs[b] - m.get(b, 0.0))
+            out[b] += c * (logs[a] - m.get(a, 0.0))
+        return out
 
 
 class FittedLaw(BaseModel):
