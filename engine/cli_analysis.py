@@ -69,12 +69,19 @@ def register(subparsers) -> None:
         dim.add_argument(flag, type=float, help=helptext)
     p.add_argument("--n-f", type=float, default=2.0, help="fractal dimension n_f [-] (default 2)")
     p.add_argument(
-        "--a1", type=float, default=1.0, help="calibration factor a1 of N_max [-] (default 1)"
+        "--a1", type=float, help="calibration factor a1 of N_max [-] (default: the calibration's)"
     )
     p.add_argument(
-        "--a2", type=float, default=1.0, help="calibration factor a2 of b [-] (default 1)"
+        "--a2", type=float, help="calibration factor a2 of b [-] (default: the calibration's)"
     )
-    p.add_argument("--law", default="paper", help="law id [-] (local: only 'paper')")
+    p.add_argument(
+        "--law", default="paper", help="law id [-] (local: 'paper' or 'floclab', the shipped ones)"
+    )
+    p.add_argument(
+        "--calibration",
+        help="calibration id (local: the shipped lab-<law> ones; 'none': a1 = a2 = 1); "
+        "default: the law's calibration on the laboratory series unless --a1/--a2 are given",
+    )
     p.add_argument(
         "--t",
         type=float,
@@ -282,7 +289,10 @@ def predict_body(args) -> dict:
         "rho_s": args.rho_s,
         "N": args.N,
     }
-    body: dict = {"n_f": args.n_f, "a1": args.a1, "a2": args.a2, "law": args.law, "n_t": args.n_t}
+    body: dict = {"n_f": args.n_f, "law": args.law, "n_t": args.n_t}
+    for key in ("a1", "a2", "calibration"):
+        if getattr(args, key) is not None:
+            body[key] = getattr(args, key)
     if args.t is not None:
         body["t"] = args.t
     if args.D_0 is not None:

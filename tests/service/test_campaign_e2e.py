@@ -348,9 +348,10 @@ def test_the_readme_prediction_grows_towards_the_calibrated_equilibrium(client):
     )
     sizes = pred["D_f_um"]
     assert sizes[0] == pytest.approx(7.0)
-    assert all(b > a for a, b in zip(sizes, sizes[1:]))  # grows with time
+    assert sizes[0] < sizes[1] < sizes[2] < sizes[3]  # grows with time (7, 10, 55, 90 um)
+    assert sizes[3] <= sizes[4] <= pred["D_f_eq_um"] * (1 + 1e-12)  # ... and stays there
     assert pred["D_f_eq_um"] == pytest.approx(90, rel=0.1)  # the lab series' equilibrium
-    assert sizes[-1] == pytest.approx(pred["D_f_eq_um"], rel=0.05)
+    assert sizes[-1] == pytest.approx(pred["D_f_eq_um"], rel=0.01)
     assert pred["law"] == "paper" and pred["calibration"] == "lab-paper"
     assert "lab-paper" in pred["note"] and "paper" in pred["note"]
     # the lab's suspension is far outside Table 1 (St ~ 6e-5): the answer says so
