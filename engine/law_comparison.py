@@ -192,7 +192,9 @@ def compare_laws(
     table["hypercube"] = fitted.get("hypercube") or laws.refit_law(
         records, n_boot=n_boot, seed=seed, law_id="hypercube"
     )
-    table["floclab"] = fitted.get("floclab") or fit_floclab_law(records, n_boot=n_boot, seed=seed)
+    table["floclab"] = fitted.get("floclab") or fit_floclab_law(
+        records, n_boot=n_boot, seed=seed, interactions="auto"
+    )
     out = []
     for name in LAW_NAMES:
         if name not in table:

@@ -227,6 +227,89 @@ def soft_cap_power_fit(
     return power, p, info
 
 
+#: candidate interactions: every product (and square) of two ln-inputs
+CANDIDATE_INTERACTIONS = tuple(
+    f"{a}*{b}" for i, a in enumerate(laws.INPUTS) for b in laws.INPUTS[i:]
+)
+#: forward selection stops when the cross-validated rms of ln N_max improves by less
+MIN_CV_GAIN = 0.01
+#: at least this many runs before interactions are selected (else the product form)
+MIN_RUNS_FOR_INTERACTIONS = 100
+
+
+def _point_groups(records: Sequence[dict]) -> np.ndarray:
+    """One group per design point (its seeds together), for cross-validation."""
+    ids: dict[tuple, int] = {}
+    keys = [
+        tuple(round(float(r[k]), 12) for k in ("St", "Co", "D", "phi", "rho_s", "W"))
+        for r in records
+    ]
+    return np.array([ids.setdefault(k, len(ids)) for k in keys])
+
+
+def cv_rms(records: Sequence[dict], interactions: Sequence[str], *, folds: int = 5) -> dict:
+    """Cross-validated error of the soft-cap N_max law with these interactions.
+
+    ``folds``-fold over design points (a point's seeds stay together): rms of
+    ln(predicted / simulated N_max) and the share within +-30 % on the
+    held-out runs.
+    """
+    cols = laws.records_to_columns(records)
+    fold = _point_groups(records) % folds
+    log_ratio = np.empty(len(records))
+    for f in range(folds):
+        test = fold == f
+        if not test.any():
+            continue
+        train = {k: v[~test] for k, v in cols.items()}
+        power, p, _ = soft_cap_power_fit(train, n_boot=0, interactions=interactions)
+        law = laws.FittedLaw(
+            id="cv",
+            n_max=power,
+            b_low=laws.paper_law().b_low,
+            b_high=laws.paper_law().b_high,
+            cap_softness=p,
+        )
+        args = [cols[k][test] for k in ("St", "Co", "D", "phi", "rho_s", "W")]
+        pred = laws.n_max(*args, N=cols["N"][test], law=law)
+        log_ratio[test] = np.log(pred / (cols["N"][test] / cols["n_f_min"][test]))
+    return {
+        "rms_log": float(np.sqrt(np.mean(log_ratio**2))),
+        "share_within_30pct": float(np.mean(np.abs(np.exp(log_ratio) - 1) <= laws.DEVIATION_BAND)),
+    }
+
+
+def select_interactions(
+    records: Sequence[dict], *, max_terms: int = 6, folds: int = 5
+) -> tuple[list[str], list[dict]]:
+    """Forward selection of interactions by cross-validation (:func:`cv_rms`).
+
+    From the product form, add the candidate that lowers the cross-validated
+    rms of ln N_max most; stop when the gain is below MIN_CV_GAIN or after
+    ``max_terms``. Returns the chosen terms and the path ({terms, rms_log,
+    share_within_30pct} per step), so the choice can be checked.
+    """
+    chosen: list[str] = []
+    path = [{"terms": [], **cv_rms(records, chosen, folds=folds)}]
+    while len(chosen) < max_terms:
+        trials = []
+        for term in CANDIDATE_INTERACTIONS:
+            if term in chosen:
+                continue
+            try:
+                trials.append((cv_rms(records, chosen + [term], folds=folds), term))
+            except (ValueError, np.linalg.LinAlgError):
+                continue
+        if not trials:
+            break
+        score, term = min(trials, key=lambda t: t[0]["rms_log"])
+        if score["rms_log"] > path[-1]["rms_log"] - MIN_CV_GAIN:
+            break
+        chosen.append(term)
+        path.append({"terms": list(chosen), **score})
+    return chosen, path
+
+
 def fit_floclab_law(
     records: Sequence[dict],
     *,
@@ -234,7 +317,7 @@ def fit_floclab_law(
     description: str = "",
     n_boot: int = 200,
     seed: int = 0,
-    interactions: Sequence[str] = (),
+    interactions: Sequence[str] | str = (),
     ridge: float = 0.0,
 ) -> laws.FittedLaw:
     """floclab's law from per-run records: N_max through the box's soft cap, the paper's b fit.
@@ -244,8 +327,27 @@ def fit_floclab_law(
     simulation's N_max is predicted through the same soft cap); the b
     branches and their exclusions come from refit_law. The deviation is
     recomputed for the whole law. ``interactions`` and ``ridge``: see
-    :func:`soft_cap_power_fit` (none by default: the paper's product form).
+    :func:`soft_cap_power_fit` (none by default: the paper's product form);
+    ``interactions="auto"`` selects them by cross-validation
+    (:func:`select_interactions`) when there are at least
+    MIN_RUNS_FOR_INTERACTIONS runs, and records the selection in the notes.
     """
+    selection_note = None
+    if isinstance(interactions, str):
+        if interactions != "auto":
+            raise ValueError(f"interactions: 'auto' or a list of 'a*b' terms, got {interactions!r}")
+        if len(records) >= MIN_RUNS_FOR_INTERACTIONS:
+            interactions, path = select_interactions(records)
+            selection_note = "interactions selected by 5-fold cross-validation over design " + (
+                "points: "
+                + "; ".join(
+                    f"{' + '.join(step['terms']) or 'product form'}: rms ln N_max "
+                    f"{step['rms_log']:.3f}, {100 * step['share_within_30pct']:.0f} % within 30 %"
+                    for step in path
+                )
+            )
+        else:
+            interactions = []
     from .laws.refit import refit_b_branches
 
     if n_boot < 0:
@@ -263,8 +365,11 @@ def fit_floclab_law(
         f"{info['n_runs']} runs (none excluded), p = {p:.3g}"
         + (f" (95 % {p_ci[0]:.3g}-{p_ci[1]:.3g})" if p_ci else "")
         + (" (held: too few runs to fit it)" if info["p_held"] else "")
+        + (f"; interactions {', '.join(interactions)}" if interactions else "")
         + f"; rms of ln N_max {info['rms_log']:.3f}",
     ]
+    if selection_note:
+        notes.append(selection_note)
     law = laws.FittedLaw(
         id=law_id,
         description=description or f"floclab's law, fitted on {len(records)} runs",

@@ -112,7 +112,9 @@ def fit_records(
 
     records, header = read_records_csv(records_csv)
     records = [r for r in records if r.get("n_f_min") is not None]
-    law = fit_floclab_law(records, law_id=law_id, description=name, n_boot=n_boot, seed=seed)
+    law = fit_floclab_law(
+        records, law_id=law_id, description=name, n_boot=n_boot, seed=seed, interactions="auto"
+    )
     prov = provenance(command)
     prov["records"] = str(records_csv.name)
     prov["records_header"] = header

@@ -22,9 +22,10 @@ class FitOptions(BaseModel):
     """The options of the fit, bounded.
 
     ``method``: 'floclab' (engine.law_forms.fit_floclab_law: N_max fitted
-    through the box's soft cap, every run counted; the method of floclab's
-    law) or 'exclusion' (engine.laws.refit_law: least squares with the runs
-    at the box's bounds dropped, the paper's form as first refitted).
+    through the box's soft cap, every run counted, interactions of the
+    ln-inputs selected by cross-validation from 100 runs up; the method of
+    floclab's law) or 'exclusion' (engine.laws.refit_law: least squares with
+    the runs at the box's bounds dropped, the paper's form as first refitted).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -141,7 +142,7 @@ def execute(inputs: dict, ctx: JobContext) -> dict:
     if request.options.method == "floclab":
         from floclab.engine.law_forms import fit_floclab_law
 
-        body = to_json(fit_floclab_law(records, **options))
+        body = to_json(fit_floclab_law(records, interactions="auto", **options))
     else:
         body = to_json(laws.refit_law(records, **options))
     if ctx.cancelled():  # dismissed or lost during the fit: store nothing

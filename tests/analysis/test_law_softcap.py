@@ -17,7 +17,12 @@ import math
 import numpy as np
 import pytest
 from floclab.engine import laws
-from floclab.engine.law_forms import fit_floclab_law, soft_cap, soft_cap_power_fit
+from floclab.engine.law_forms import (
+    fit_floclab_law,
+    select_interactions,
+    soft_cap,
+    soft_cap_power_fit,
+)
 from floclab.engine.sweep import expand
 
 TRUE = {"St": 0.65, "Co": 0.58, "D": -2.9, "phi": 0.39, "rho_s": -0.49, "W1": -0.38}
@@ -27,7 +32,7 @@ SIGMA = 0.15
 SOFT = 2.0
 
 
-def _campaign(n_points: int, seed: int) -> list[dict]:
+def _campaign(n_points: int, seed: int, extra=None) -> list[dict]:
     """Records of a Table-1 hypercube (one seed per point) from the TRUE law in a box."""
     rng = np.random.default_rng(seed)
     out = []
@@ -41,6 +46,8 @@ def _campaign(n_points: int, seed: int) -> list[dict]:
             "W1": scene.W + 1,
         }
         ln_nmax = math.log(PREFACTOR) + sum(TRUE[k] * math.log(x[k]) for k in TRUE)
+        if extra is not None:
+            ln_nmax += extra(x)
         nmax = math.exp(ln_nmax + SIGMA * rng.standard_normal())
         N = scene.n_particles
         # the box: at least one floc, at most N, approached softly
@@ -137,3 +144,43 @@ def test_floclab_law_predicts_the_campaign_within_30_percent(records):
         * 0.065 ** law.n_max.exponents["phi"],
         rel=0.05,
     )
+
+
+def test_power_law_interactions_are_centred_products_of_ln_inputs():
+    power = laws.PowerLaw(
+        prefactor=2.0,
+        exponents={"St": 0.5, "Co": 0.0, "D": 0.0, "phi": 0.0, "rho_s": 0.0, "W1": -1.0},
+        interactions={"St*W1": -0.3, "St*St": 0.1},
+        interaction_center={"St": math.log(0.1), "W1": 0.0},
+    )
+    logs = {k: np.array(0.0) for k in laws.INPUTS}
+    logs["St"], logs["W1"] = np.array(math.log(1.0)), np.array(math.log(2.0))
+    dst = math.log(1.0) - math.log(0.1)
+    by_hand = (
+        math.log(2.0)
+        + 0.5 * math.log(1.0)
+        - 1.0 * math.log(2.0)
+        - 0.3 * dst * math.log(2.0)
+        + 0.1 * dst**2
+    )
+    assert float(power.log_value(logs)) == pytest.approx(by_hand, rel=1e-12)
+    local = power.local_exponents({k: float(v) for k, v in logs.items()})
+    assert local["St"] == pytest.approx(0.5 - 0.3 * math.log(2.0) + 0.2 * dst)
+    assert local["W1"] == pytest.approx(-1.0 - 0.3 * dst)
+    # at the centre the exponents are the local ones
+    centre = {k: 0.0 for k in laws.INPUTS} | {"St": math.log(0.1)}
+    assert power.local_exponents(centre) == power.exponents
+    with pytest.raises(ValueError, match="interactions"):
+        laws.PowerLaw(prefactor=1, exponents=power.exponents, interactions={"St*X": 1.0})
+
+
+def test_cross_validation_selects_a_true_interaction():
+    """Data with an St x W interaction: forward selection finds it, and it pays."""
+    records = _campaign(
+        160, seed=9, extra=lambda x: -0.4 * math.log(x["St"] / 0.1) * math.log(x["W1"])
+    )
+    chosen, path = select_interactions(records, max_terms=2)
+    assert chosen[0] == "St*W1"
+    assert path[1]["rms_log"] < path[0]["rms_log"] - 0.05
+    law = fit_floclab_law(records, n_boot=0, interactions=chosen)
+    assert law.n_max.interactions["St*W1"] == pytest.approx(-0.4, abs=0.12)
