@@ -61,7 +61,7 @@ def oat_law(oat_records: Sequence[dict], *, n_boot: int = 500, seed: int = 0) ->
         "rho_s": PAPER_CASE["rho_s"],
         "W1": PAPER_CASE["W"] + 1.0,
     }
-    parts = {}
+    parts: dict[str, laws.PowerLaw] = {}
     for part, quantity, values in (
         ("n_max", "N_max", [float(r["N"]) / float(r["n_f_min"]) for r in rows]),
         ("b_low", "b", [-float(r["b"]) for r in rows if float(r["b"]) < 0]),
