@@ -60,9 +60,20 @@ def _finish(store: JobStore, job, outputs: dict) -> None:
 
 # ------------------------------------------------------------ content key
 def test_content_key_resolves_defaults_and_separates_runs():
+    from floclab.engine.scene import Scene
+
     base = reuse.content_key({"N": 50, "seed": 1})
-    # the same computation spelled out: defaults given, N through phi
-    assert reuse.content_key({"N": 50, "seed": 1, "substeps": 10, "skin": 0.3}) == base
+    default = Scene(N=50, seed=1)
+    # the same computation spelled out: the default numerics given, N through phi
+    spelled = {
+        "N": 50,
+        "seed": 1,
+        "T_c": default.contact_time,
+        "substeps": default.steps_per_collision,
+        "skin": 0.3,
+    }
+    assert reuse.content_key(spelled) == base
+    assert reuse.content_key({"N": 50, "seed": 1, "dt": default.time_step}) == base
     assert reuse.content_key({"phi": math.pi * 50 * 0.01 / 24, "seed": 1}) == base
     # another seed, another dt, another physics: another key
     assert reuse.content_key({"N": 50, "seed": 2}) != base
