@@ -206,6 +206,9 @@ def soft_cap_power_fit(
     power = laws.PowerLaw(
         interactions=inter or None,
         interaction_center={k: float(center[k]) for k in laws.INPUTS} if inter else None,
+        interaction_range=(
+            {k: [float(logs[k].min()), float(logs[k].max())] for k in free} if inter else None
+        ),
         prefactor=float(np.exp(q[0])),
         exponents={k: exps[k] for k in laws.INPUTS},
         prefactor_ci=pref_ci,

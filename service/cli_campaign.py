@@ -143,10 +143,14 @@ def write_shipped(
     from floclab.engine.campaign import read_records_csv
     from floclab.engine.laws import FittedLaw
 
+    status = read_records_csv(records_csv)[1].get("status")
+    name = "floclab's law, fitted on the campaign"
+    if status:  # e.g. a partial campaign: the law says so
+        name += f" ({status.split('(')[0].strip()})"
     doc = fit_records(
         records_csv,
         law_id=FLOCLAB_LAW_ID,
-        name="floclab's law, fitted on the campaign",
+        name=name,
         n_boot=n_boot,
         seed=0,
         command=command,

@@ -60,6 +60,12 @@ class PowerLaw(BaseModel):
         description="ln-inputs m_k the interactions are centred on (the exponents are then the "
         "local exponents there); None: 0",
     )
+    interaction_range: dict[str, list[float]] | None = Field(
+        None,
+        description="ln-input range [lo, hi] the interactions were fitted on: outside it they "
+        "are evaluated at its edge, so the law extrapolates as a power law (its local "
+        "exponents at the edge) instead of a parabola in ln x",
+    )
 
     @model_validator(mode="after")
     def _keys(self) -> PowerLaw:
@@ -81,8 +87,14 @@ class PowerLaw(BaseModel):
         m = self.interaction_center or {}
         for key, c in (self.interactions or {}).items():
             a, _, b = key.partition("*")
-            out = out + c * (logs[a] - m.get(a, 0.0)) * (logs[b] - m.get(b, 0.0))
+            out = out + c * (self._clip(a, logs[a]) - m.get(a, 0.0)) * (
+                self._clip(b, logs[b]) - m.get(b, 0.0)
+            )
         return np.asarray(out, dtype=float)
+
+    def _clip(self, key: str, log_x):
+        span = (self.interaction_range or {}).get(key)
+        return log_x if span is None else np.clip(log_x, span[0], span[1])
 
     def local_exponents(self, logs: dict[str, float]) -> dict[str, float]:
         """d ln(value) / d ln(x_k) at one point: the exponents, plus interactions there."""

@@ -184,3 +184,26 @@ def test_cross_validation_selects_a_true_interaction():
     assert path[1]["rms_log"] < path[0]["rms_log"] - 0.05
     law = fit_floclab_law(records, n_boot=0, interactions=chosen)
     assert law.n_max.interactions["St*W1"] == pytest.approx(-0.4, abs=0.12)
+
+
+def test_interactions_hold_at_the_edge_of_their_fitted_range():
+    """Outside the fitted range the law extrapolates as a power law, not a parabola."""
+    exps = {"St": 0.5, "Co": 0.0, "D": 0.0, "phi": 0.0, "rho_s": 0.0, "W1": 0.0}
+    power = laws.PowerLaw(
+        prefactor=1.0,
+        exponents=exps,
+        interactions={"St*St": -0.2},
+        interaction_center={"St": 0.0},
+        interaction_range={"St": [math.log(0.01), math.log(9.0)]},
+    )
+    logs = {k: np.array(0.0) for k in laws.INPUTS}
+
+    def at(st):
+        return float(power.log_value({**logs, "St": np.array(math.log(st))}))
+
+    # inside: the parabola; outside: 0.5 ln St plus the parabola's edge value
+    assert at(1.0) == pytest.approx(0.0)
+    assert at(0.1) == pytest.approx(0.5 * math.log(0.1) - 0.2 * math.log(0.1) ** 2)
+    edge = -0.2 * math.log(0.01) ** 2
+    assert at(1e-4) == pytest.approx(0.5 * math.log(1e-4) + edge)
+    assert at(1e-4) - at(1e-3) == pytest.approx(0.5 * math.log(0.1))
