@@ -11,8 +11,8 @@ the same computation get the same key, whatever defaults they spelled out.
 Simulate jobs store their key (``jobs.content_key``, indexed). A sweep child
 whose key matches a successful simulate job takes that job's outputs at
 once, without being queued: its trajectory is a hard link to the finished
-job's file (a copy when the file system cannot link), and its outputs say
-``reused_from``. So a campaign submitted again, or a sweep that overlaps an
+job's file (a copy when the file system cannot link), and its outputs (and
+the ``stats`` of its results) say ``reused_from``. So a campaign submitted again, or a sweep that overlaps an
 earlier one, only computes the runs that are missing.
 """
 
@@ -106,4 +106,6 @@ def reused_outputs(source_outputs: dict, source_id: str, job_id: str) -> dict:
     if "trajectory" in out:
         out["trajectory"] = trajectory_relpath(job_id)
     out["reused_from"] = source_id
+    # the engine counters are the source run's: say so where the results show them
+    out["stats"] = {**(out.get("stats") or {}), "reused_from": source_id}
     return out

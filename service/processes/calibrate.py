@@ -81,6 +81,14 @@ PROCESS = Process(
         ("late_time", "object", "late-time comparison", "measured and model D, relative error"),
         ("equilibrium_um", "number", "equilibrium size [um]", "of the fitted model"),
         ("inputs", "object", "inputs used", "SI, with the defaults filled in"),
+        ("law", "string", "law", "the flocculation law calibrated (paper model)", True),
+        (
+            "calibration_id",
+            "string",
+            "calibration id",
+            "the stored calibration (GET /calibrations/{id}); predictions name it",
+            True,
+        ),
         ("dimensionless", "object", "dimensionless inputs", "paper law only", True),
     ),
 )

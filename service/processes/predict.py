@@ -100,6 +100,14 @@ PROCESS = Process(
     sync=True,
     outputs=outputs(
         ("law", "string", "law id", ""),
+        ("calibration", "string|null", "calibration id", "whose a1, a2 were used; null: none"),
+        ("note", "string", "provenance", "which law and calibration produced the prediction"),
+        (
+            "in_campaign_range",
+            "boolean",
+            "inside the campaign's range",
+            "false when an input lies outside Table 1 (the law is extrapolated; see warnings)",
+        ),
         ("dimensionless", "object", "dimensionless inputs", "St, Co, D, phi, rho_s, W used"),
         ("n_f", "number", "fractal dimension", ""),
         ("a1", "number", "a1", "calibration factor of N_max"),
@@ -109,7 +117,7 @@ PROCESS = Process(
         ("b", "number", "b", "decay exponent, model units"),
         ("Nbar", "array", "mean particles per floc", "at each output time"),
         ("t", "array", "times [L/U0]", "output times, model units"),
-        ("warnings", "array", "warnings", "inputs outside the paper's ranges"),
+        ("warnings", "array", "warnings", "inputs outside the campaign's (Table 1) ranges"),
         ("scales", "object", "flow scales", "L, U0, T (physical inputs)", True),
         ("c_to_phi", "string", "concentration mapping", "physical inputs", True),
         ("t_s", "array", "times [s]", "physical inputs", True),

@@ -8,7 +8,7 @@ from typing import Any
 
 from pydantic import TypeAdapter, ValidationError
 
-from .base import InputError, JobContext, LimitError, Process, outputs
+from .base import InputError, JobContext, LimitError, Output, Process, outputs
 from .simulate import check_scene
 
 
@@ -69,7 +69,9 @@ def execute(inputs: dict, ctx: JobContext) -> dict:
     request = SweepRequest.model_validate(inputs)
     scenes = expand(request)
     children = [("simulate", s.model_dump(mode="json")) for s in scenes]
-    records = ctx.spawn_children(children, outputs={"n_runs": len(children)}, reuse=True)
+    # "table" and "records" are served by routes: the results link them
+    links = {"table": "results/table.json", "records": "results/records.json"}
+    records = ctx.spawn_children(children, outputs={"n_runs": len(children), **links}, reuse=True)
     reused = sum(1 for r in records if (r.outputs or {}).get("reused_from"))
     return {"n_runs": len(children), "reused": reused}
 
@@ -87,5 +89,21 @@ PROCESS = Process(
         ("n_runs", "integer", "runs", "simulate jobs the sweep queued"),
         ("runs", "array", "the runs", "job_id, status and message of each child run"),
         ("counts", "object", "runs by status", "how many children are in each state"),
-    ),
+        ("reused", "integer", "runs reused", "children that took a finished run's outputs"),
+    )
+    | {
+        "table": Output(
+            title="the sweep's table",
+            description="one row per design point: inputs, seed ensembles of N_f,min, b, "
+            "t_char, unsettled runs; failed runs listed (also .../table.csv)",
+            media_type="application/json",
+            route="/jobs/{job_id}/results/table.json",
+        ),
+        "records": Output(
+            title="per-run records",
+            description="inputs and observables of each successful run (also .../records.csv)",
+            media_type="application/json",
+            route="/jobs/{job_id}/results/records.json",
+        ),
+    },
 )

@@ -167,6 +167,9 @@ def test_campaign_export_and_table(client, campaign):
     assert {r["seed"] for r in records} == set(range(SEEDS))
     assert all(1.0 <= r["n_f_min"] <= r["N"] and r["b"] <= 0 for r in records)
 
+    links = client.results(job_id)
+    assert links["table"]["href"].endswith(f"/jobs/{job_id}/results/table.json")
+    assert links["records"]["href"].endswith(f"/jobs/{job_id}/results/records.json")
     table = client.get(f"/jobs/{job_id}/results/table.json")
     assert table["parent"] == job_id and table["failed"] == []
     assert len(table["points"]) == POINTS
@@ -234,12 +237,11 @@ def test_a_new_sweep_of_the_same_runs_reuses_them(client, server, campaign):
     assert len(runs) == POINTS * SEEDS
     for run in runs:
         assert run["attempts"] == 0  # never claimed by a worker: nothing computed
-        res = client.results(run["jobID"])
-        assert res["reused_from"] in original["points"][0]["job_ids"] + sum(
-            (p["job_ids"] for p in original["points"][1:]), []
-        )
+        source = client.results(run["jobID"])["stats"]["reused_from"]
+        assert source in sum((p["job_ids"] for p in original["points"]), [])
+        assert source in run["message"]
         mine = storage.trajectory_path(server.data_dir, run["jobID"])
-        theirs = storage.trajectory_path(server.data_dir, res["reused_from"])
+        theirs = storage.trajectory_path(server.data_dir, source)
         assert os.path.samefile(mine, theirs)
     assert client.http.get(f"/jobs/{runs[0]['jobID']}/trajectory").status_code == 200
 
