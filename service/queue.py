@@ -493,6 +493,9 @@ class JobStore:
         if idempotency_key is not None and idempotency_key.startswith(CHILD_KEY_PREFIX):
             raise ReservedIdempotencyKey(idempotency_key)
         digest = request_hash(process, inputs, parent_id)
+        from .reuse import key_of
+
+        content_key = key_of(process, inputs)  # simulate jobs: reuse of finished runs
         # SQLAlchemy Core, not the ORM: a submission is one INSERT, and the
         # unit of work would cost twice the transaction itself.
         table = Job.__table__
@@ -527,6 +530,7 @@ class JobStore:
                 "started": None,
                 "finished": None,
                 "updated": now,
+                "content_key": content_key,
             }
             conn.execute(insert(Job), values)
         return JobRecord(**{k: values[k] for k in _RECORD_FIELDS}), True
