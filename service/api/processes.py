@@ -394,8 +394,16 @@ async def execute(
 
 
 def _reads_nothing(process: Process, inputs: dict[str, Any]) -> bool:
-    """A synchronous run that touches neither the database nor files."""
-    return process.id == "predict" and inputs.get("law", "paper") == "paper"
+    """A synchronous run that touches neither the database nor files.
+
+    predict with the paper's law and its default (shipped) calibration, or
+    none: a calibration named by id is read from the store.
+    """
+    return (
+        process.id == "predict"
+        and inputs.get("law") in (None, "paper")
+        and inputs.get("calibration") in (None, "none", "lab-paper")
+    )
 
 
 #: how often a synchronous request looks at its job [s]
