@@ -82,8 +82,19 @@ def test_upgrade_from_0001_keeps_rows_and_adds_indexes_and_counts(tmp_path):
     engine = db.make_engine(url)
     try:
         with engine.connect() as conn:
-            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0002"
-            assert _indexes(conn, "jobs") == set(db.LIST_INDEXES.values())
+            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0003"
+            # 0002: the job lists' indexes; 0003: the content key's (reuse of finished runs)
+            assert _indexes(conn, "jobs") == set(db.LIST_INDEXES.values()) | {
+                "ix_jobs_content_key_status"
+            }
+            # old rows carry no content key (they are never reused); calibrations exist
+            assert (
+                conn.execute(
+                    text("SELECT count(*) FROM jobs WHERE content_key IS NOT NULL")
+                ).scalar()
+                == 0
+            )
+            assert conn.execute(text("SELECT count(*) FROM calibrations")).scalar() == 0
             assert _indexes(conn, "laws") == {"ix_laws_created_id", "ix_laws_source_job_id"}
             counts = dict(
                 ((p, s), n)
