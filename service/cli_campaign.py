@@ -60,7 +60,11 @@ def _bar(info: dict, width: int = 30) -> str:
 
 
 def follow(client, job_id: str, *, timeout: float, stream=None) -> dict:
-    """Follow a job to its end: a bar redrawn in place on a terminal, else plain lines."""
+    """Follow a job to its end: a bar redrawn in place on a terminal, else plain lines.
+
+    A dropped connection (the service restarting, a reset) is retried until
+    ``timeout``: the job is in the queue, not in this connection.
+    """
     stream = stream or sys.stderr
     tty = stream.isatty()
     last: list[Any] = [None]
@@ -83,7 +87,20 @@ def follow(client, job_id: str, *, timeout: float, stream=None) -> dict:
             )
             last[0] = state
 
-    final = client.wait(job_id, timeout=timeout, poll=1.0, on_update=show)
+    import httpx
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            final = client.wait(
+                job_id, timeout=max(deadline - time.monotonic(), 0.0), poll=1.0, on_update=show
+            )
+            break
+        except httpx.TransportError as exc:  # a dropped connection: the job goes on, ask again
+            if time.monotonic() > deadline:
+                raise
+            print(f"\n(connection to the service lost: {exc}; retrying)", file=stream, flush=True)
+            time.sleep(2.0)
     if tty:
         print(file=stream)
     return final
