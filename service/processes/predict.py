@@ -17,11 +17,24 @@ from .base import InputError, JobContext, Process, outputs, to_json
 
 
 def check_references(request: Any, store: Any) -> None:
-    """The law named exists (checked at submission, so a queued predict cannot
-    fail later for an unknown law)."""
-    if request.law != "paper" and store.laws.get(request.law) is None:
+    """The law and the calibration named exist (checked at submission, so a
+    queued predict cannot fail later for an unknown reference)."""
+    from floclab.engine.laws.prediction import NO_CALIBRATION
+
+    if request.law not in (None, "paper") and store.laws.get(request.law) is None:
         known = ", ".join(item["id"] for item in store.laws.list()) or "none"
         raise InputError([(("law",), f"no law with id {request.law!r}; known laws: {known}")])
+    if request.calibration not in (None, NO_CALIBRATION):
+        if store.calibrations.get(request.calibration) is None:
+            known = ", ".join(c["id"] for c in store.calibrations.list()) or "none"
+            raise InputError(
+                [
+                    (
+                        ("calibration",),
+                        f"no calibration with id {request.calibration!r}; known: {known}",
+                    )
+                ]
+            )
 
 
 def _first_non_finite(result: dict) -> str | None:
