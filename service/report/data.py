@@ -163,6 +163,7 @@ def sweep_view(store: JobStore, job: JobRecord) -> dict[str, Any]:
         "n_records": len(records),
         "failed": failed,
         "fits": fit_law_jobs(store, job.id),
+        "comparison": comparison_view(),
     }
 
 
@@ -189,27 +190,96 @@ def deviation_figure(store: JobStore, sweep: JobRecord) -> bytes:
     return plots.plot_law_deviation(laws.FittedLaw.model_validate(body), records)
 
 
+def _comparison_body(law: dict) -> dict:
+    """A law of engine/data/law_comparison.json as a law body the figures read."""
+    body: dict[str, Any] = {"id": law["name"]}
+    for part, power in law["exponents"].items():
+        exps = power["exponents"]
+        body[part] = {
+            "exponents": {k: v["value"] for k, v in exps.items()},
+            "exponents_ci": {k: v["ci"] for k, v in exps.items() if v.get("ci")},
+            "fixed": [k for k, v in exps.items() if v.get("fixed")],
+            "source": "refit" if law["name"] != "paper" else "paper",
+        }
+    return body
+
+
+def shipped_comparison() -> dict:
+    """The shipped campaign's law comparison (paper, one-at-a-time, hypercube, floclab)."""
+    from floclab.engine import shipped
+
+    return shipped.load_json(shipped.COMPARISON)
+
+
 def compared_laws(store: JobStore, job: JobRecord) -> list[tuple[str, dict]]:
-    """(label, law body) to compare: the paper's first, then this job's refit if any."""
-    out = [("paper (Zhao et al. 2020)", _paper_body())]
-    body = (job.outputs or {}).get("law") if job.process == "fit-law" else refit_body(store, job)
-    if body is not None:
-        out.append((f"refit ({body.get('n_records') or '?'} runs)", body))
+    """(label, law body) to compare, the paper's first.
+
+    A sweep's page shows the laws of the shipped campaign's comparison
+    (paper, one-at-a-time, hypercube refit, floclab's law) and this sweep's
+    own refit if there is one; a fit-law page the paper's and its own.
+    """
+    if job.process == "fit-law":
+        out = [("paper (Zhao et al. 2020)", _paper_body())]
+        body = (job.outputs or {}).get("law")
+        if body is not None:
+            out.append((f"this fit ({body.get('n_records') or '?'} runs)", body))
+        return out
+    comparison = shipped_comparison()
+    n = comparison.get("n_records")
+    out = [
+        (law["name"] if law["name"] != "paper" else "paper (Zhao et al. 2020)",
+         _comparison_body(law))
+        for law in comparison["laws"]
+    ]  # fmt: skip
+    out = [(label if label.startswith("paper") else f"{label} (campaign, {n} runs)", body)
+           for label, body in out]  # fmt: skip
+    refit = refit_body(store, job)
+    if refit is not None:
+        out.append((f"refit of this sweep ({refit.get('n_records') or '?'} runs)", refit))
     return out
 
 
-def calibrated_laws(store: JobStore, job: JobRecord) -> list[dict]:
-    """The laboratory series with the paper's law and the classical models calibrated on it."""
-    from floclab.engine import calibrate
+def comparison_view() -> dict[str, Any]:
+    """Each shipped law's fitting deviation on the campaign, for the sweep page's table."""
+    comparison = shipped_comparison()
+    rows = []
+    for law in comparison["laws"]:
+        dev = law.get("deviation") or {}
+        rows.append(
+            {
+                "name": law["name"],
+                "description": law.get("description", ""),
+                "n_max": (dev.get("N_max") or {}).get("share_within_30pct"),
+                "n_max_runs": (dev.get("N_max") or {}).get("n_runs"),
+                "b": (dev.get("b") or {}).get("share_within_30pct"),
+                "b_runs": (dev.get("b") or {}).get("n_runs"),
+            }
+        )
+    return {"rows": rows, "n_records": comparison.get("n_records"),
+            "provenance": comparison.get("provenance", {})}  # fmt: skip
 
+
+#: the stored default calibrations on the laboratory series, in the order drawn
+LAB_CALIBRATIONS = (
+    ("lab-paper", "paper's law"),
+    ("lab-floclab", "floclab's law"),
+    ("lab-winterwerp", "Winterwerp 1998"),
+    ("lab-kuprenas", "Kuprenas et al. 2018"),
+)
+
+
+def calibrated_laws(store: JobStore, job: JobRecord) -> list[dict]:
+    """Both laws and the classical models calibrated on the laboratory series.
+
+    The calibrations are the stored defaults (``GET /calibrations``), fitted
+    when the shipped law was made; a store without them is a server fault.
+    """
     results = []
-    for model, label in (
-        ("paper", "paper's law (a1, a2)"),
-        ("winterwerp", "Winterwerp 1998"),
-        ("kuprenas", "Kuprenas et al. 2018"),
-    ):
-        result = calibrate.calibrate({"model": model, "use_lab_data": True})
-        results.append({**result, "label": label})
+    for cal_id, label in LAB_CALIBRATIONS:
+        record = store.calibrations.get(cal_id)
+        if record is None:
+            raise RuntimeError(f"calibration {cal_id!r} is missing from the store")
+        results.append({**record["result"], "label": label})
     return results
 
 
