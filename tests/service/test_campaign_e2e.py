@@ -211,6 +211,13 @@ def test_fit_law_on_the_campaign_and_predict_with_it(client, campaign):
     assert pred["law"] == law_id and pred["calibration"] is None
     assert pred["D_f"][0] == pytest.approx(0.1) and pred["D_f"][-1] >= pred["D_f"][0]
     assert law_id in pred["note"]
+    # down to the report: the campaign's page names its refit, every figure is a PNG
+    page = client.http.get(f"/report/jobs/{job_id}")
+    assert page.status_code == 200 and fit[:8] in page.text
+    for name in ("equilibrium", "deviation", "exponents", "calibration"):
+        png = client.http.get(f"/report/jobs/{job_id}/figures/{name}.png")
+        assert png.status_code == 200 and png.content[:8] == b"\x89PNG\r\n\x1a\n", name
+    assert client.http.get(f"/report/jobs/{fit}").status_code == 200
 
 
 def test_same_campaign_again_is_the_same_job(server, campaign):
