@@ -40,6 +40,9 @@ HERE = Path(__file__).resolve().parent
 SWEEP = {"base": {"N": 6, "t_end": 1.5}, "grid": {"Co": [5e-4, 4e-3]}, "seeds": [1]}
 #: seconds-long jobs of tiny size (many sub-steps per contact), to act on mid-run
 SLOW_SCENE = {"N": 8, "t_end": 3.0, "substeps": 3000, "seed": 3}
+#: ~3e7 particle-steps: seconds even on an idle machine, so a progress report
+#: is seen while the run is still going (SLOW_SCENE can finish first there)
+PROGRESS_SCENE = {"N": 8, "t_end": 10.0, "substeps": 3000, "seed": 3}
 
 
 def _env() -> dict[str, str]:
@@ -233,7 +236,7 @@ def test_a_sweep_on_dask_equals_the_local_workers_bit_for_bit(dask_service, tmp_
 
 def test_progress_and_the_open_files_of_a_running_task(dask_service):
     executor, store, client = dask_service.executor, dask_service.store, dask_service.client
-    job, _ = executor.submit("simulate", SLOW_SCENE)
+    job, _ = executor.submit("simulate", PROGRESS_SCENE)
     task = wait_for(lambda: task_of(executor, job.id), 60, "the task to start")
     seen = wait_for(lambda: (j := store.get(job.id)).progress > 0 and j, 60, "progress")
     assert seen.status == "running" and seen.message.startswith("t = ")
