@@ -165,7 +165,8 @@ def test_simulate_and_sweep_processes(service, tmp_path):
     result = read_result(path)
     assert result.n_particles == 8 and result.n_frames == sim_done.outputs["n_frames"] == 5
     assert "n_f" in sim_done.outputs["summary"]
-    assert not [p for p in path.parent.iterdir() if p.name.endswith(".tmp")]
+    # no temporary file of this job is left (the sweep's runs may be writing theirs now)
+    assert not [p for p in path.parent.iterdir() if p.name.startswith(f".{sim.id}.")]
 
     parent = wait_for(lambda: finished(store, sweep.id), 120, "the sweep")
     assert parent.status == "successful", parent.message
