@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 
 #: the package version, defined here only (pyproject.toml reads it)
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 _EXPORTS = {
     "Scene": "floclab.engine.scene",

@@ -67,7 +67,8 @@ SUBSTEP_SWEEP = [(0.04, s) for s in (4, 6)] + [(0.08, s) for s in (4, 6)]
 SUBSTEP_SWEEP += [(0.16, s) for s in (4, 6, 20, 40)] + [(0.32, s) for s in (4, 6)]
 REFERENCE = (0.02, 20)
 FINER = (0.01, 20)
-#: the default at the Table-1 corners (engine/scene.py default_numerics caps T_c at 0.075 D)
+#: the default at the N = 50 corners (engine/scene.py default_numerics caps T_c
+#: at tc_ceiling(D) D: 0.075 D at D = 0.1); default_setting(case) is each case's
 DEFAULT = (0.075, 6)
 OLD_DEFAULT = (0.04, 10)
 MAIN_GRID = sorted(set(TC_SWEEP + SUBSTEP_SWEEP + [REFERENCE, DEFAULT]))
@@ -77,6 +78,14 @@ T_END = 200.0
 
 
 # ------------------------------------------------------------------ runs
+def default_setting(case: str) -> tuple[float, int]:
+    """(T_c / D, substeps) of the engine's default rule at a case's D (the
+    cases' cohesion is weak enough that the overlap rule does not bind)."""
+    from .scene import SUBSTEPS, tc_ceiling
+
+    return round(tc_ceiling(CASES[case]["D"]), 6), SUBSTEPS
+
+
 def scene_fields(case: str, tc_over_d: float, substeps: int, seed: int, t_end: float) -> dict:
     kw = dict(CASES[case])
     return {
@@ -207,11 +216,18 @@ def _log_run(log, k: int, total: int, rec: dict, t0: float) -> None:
 
 def make_tasks(
     cases: Sequence[str],
-    grid: Sequence[tuple[float, int]],
+    grid: Sequence[tuple[float, int] | None],
     seeds: int,
     t_end: float,
 ) -> list[tuple[str, float, int, int, float]]:
-    tasks = [(c, a, s, seed, t_end) for c in cases for (a, s) in grid for seed in range(seeds)]
+    """Runs of every case at every setting; a setting None stands for each
+    case's default (default_setting)."""
+    tasks = {
+        (c, *(default_setting(c) if g is None else g), seed, t_end)
+        for c in cases
+        for g in grid
+        for seed in range(seeds)
+    }
     return sorted(tasks, key=estimated_cost, reverse=True)
 
 
@@ -435,20 +451,30 @@ def format_table(records: list[dict], t_end: float = T_END) -> str:
     return "\n".join(lines)
 
 
-def format_setting(records: list[dict], setting: tuple[float, int], t_end: float = T_END) -> str:
-    """One setting at every case: the reference's mean +- se, the setting's bias
-    d +- combined se (z = d / se), its cost against the reference's, peak overlap."""
+def format_setting(
+    records: list[dict], setting: tuple[float, int] | None, t_end: float = T_END
+) -> str:
+    """One setting at every case (None: each case's default, default_setting):
+    the reference's mean +- se, the setting's bias d +- combined se
+    (z = d / se), its cost against the reference's, peak overlap."""
     agg = aggregate(records, t_end)
     cmp_ = compare(agg)
-    a, sub = setting
+    title = (
+        "the default rule (T_c/D = tc_ceiling(D): "
+        + ", ".join(f"{c} {default_setting(c)[0]:g}" for c in CASES if "N" not in CASES[c])
+        + f", else {DEFAULT[0]:g}; {DEFAULT[1]} steps)"
+        if setting is None
+        else f"T_c/D = {setting[0]:g}, {setting[1]} steps per collision"
+    )
     lines = [
-        f"T_c/D = {a:g}, {sub} steps per collision, against the reference "
+        f"{title}, against the reference "
         f"T_c/D = {REFERENCE[0]:g}, {REFERENCE[1]} steps (t_end = {t_end:g}): "
         "reference mean +- se; d = bias +- combined se [z = d/se]",
         f"{'case':18s} {'N_f,min ref':>12s} {'d':>16s} {'b ref':>16s} {'d':>22s} "
         f"{'t_char ref':>11s} {'d':>16s} {'cpu s':>6s} {'ref':>6s} {'ovl/D':>6s}",
     ]
     for case in CASES:
+        a, sub = default_setting(case) if setting is None else setting
         g, ref = agg.get((case, a, sub)), agg.get((case, *REFERENCE))
         if g is None or ref is None:
             continue
@@ -508,8 +534,9 @@ def plot(records: list[dict], path: Path, t_end: float = T_END) -> None:
                     xytext=(2, 2),
                     textcoords="offset points",
                 )
-                if p[3][1:] in (DEFAULT, OLD_DEFAULT):  # the new default: star; old: square
-                    marker = "*" if p[3][1:] == DEFAULT else "s"
+                # the case's default: star; the old default: square
+                if p[3][1:] in (default_setting(case), OLD_DEFAULT):
+                    marker = "*" if p[3][1:] == default_setting(case) else "s"
                     ax.plot(p[0], p[k], marker, ms=11, mfc="none", mec="k", mew=1.0)
     for ax, label in zip(axes, ("CPU seconds per run", "particle-steps per run")):
         ax.set_xlabel("max |bias| / combined standard error (N_f,min, b, t_char)")
@@ -520,7 +547,7 @@ def plot(records: list[dict], path: Path, t_end: float = T_END) -> None:
     axes[0].legend(fontsize=6)
     fig.suptitle(
         f"work-precision, t_end={t_end:g}, labels T_c/D / substeps; reference "
-        f"{REFERENCE[0]} / {REFERENCE[1]}; star: the default {DEFAULT[0]} / {DEFAULT[1]}, "
+        f"{REFERENCE[0]} / {REFERENCE[1]}; star: the default (tc_ceiling(D) / {DEFAULT[1]}), "
         f"square: the old default {OLD_DEFAULT[0]} / {OLD_DEFAULT[1]}",
         fontsize=9,
     )
@@ -678,16 +705,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--grid",
         nargs="*",
         metavar="TCD:SUB",
-        help="settings T_c/D:substeps (default: the main grid and the reference)",
+        help="settings T_c/D:substeps or 'default' (each case's default rule; "
+        "without --grid: the main grid, the defaults and the reference)",
     )
     parser.add_argument("--finer", action="store_true", help=f"also the finer check {FINER}")
     parser.add_argument("--jobs", type=int, default=2, help="processes (at most 2)")
     parser.add_argument(
         "--summary",
         nargs="*",
-        default=["0.075:6", "0.04:10", "0.01:20"],
+        default=["default", "0.075:6", "0.04:10", "0.01:20"],
         metavar="TCD:SUB",
-        help="settings summarised case by case against the reference",
+        help="settings summarised case by case against the reference "
+        "('default': each case's default rule)",
     )
     parser.add_argument("--pairs", action="store_true", help="only the two-particle study")
     parser.add_argument(
@@ -696,6 +725,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="POINTS",
         help="only the campaign cost: POINTS runs of the Table-1 hypercube at the defaults",
     )
+
+
+def _setting(text: str) -> tuple[float, int] | None:
+    """'TCD:SUB' -> (T_c / D, substeps); 'default' -> None (each case's default)."""
+    if text == "default":
+        return None
+    a, sub = text.split(":")
+    return float(a), int(sub)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -710,11 +747,7 @@ def main(args: argparse.Namespace) -> int:
     if args.from_file is not None:
         records = load(args.from_file)
     else:
-        grid = (
-            [(float(g.split(":")[0]), int(g.split(":")[1])) for g in args.grid]
-            if args.grid
-            else list(MAIN_GRID)
-        )
+        grid = [_setting(g) for g in args.grid] if args.grid else [*MAIN_GRID, None]
         tasks = make_tasks(args.cases, grid, args.seeds, args.t_end)
         if args.finer:
             # the N = 50 cases first: the dense corner's finer runs cost the most
@@ -727,12 +760,12 @@ def main(args: argparse.Namespace) -> int:
             _warm()
         records = run_study(tasks, args.out, jobs=args.jobs)
     print(format_table(records, args.t_end))
-    summary = [(float(i.split(":")[0]), int(i.split(":")[1])) for i in args.summary]
+    summary = [_setting(i) for i in args.summary]
     for setting in summary:
         print()
         print(format_setting(records, setting, args.t_end))
     print()
-    print(format_trends(records, summary, args.t_end))
+    print(format_trends(records, [s for s in summary if s is not None], args.t_end))
     plot(records, args.png, args.t_end)
     print(f"plot: {args.png}")
     return 0

@@ -64,7 +64,7 @@ def sincospi(x):
     x = q/2 + r with q = round(2x) and |r| <= 1/4 exactly (Sterbenz), then
     sin and cos of pi r by polynomials and a rotation by q quarter turns.
     """
-    q = math.floor(2.0 * x + 0.5)
+    q = np.floor(2.0 * x + 0.5)
     r = x - 0.5 * q
     t = math.pi * r
     z = t * t
@@ -78,9 +78,9 @@ def sincospi(x):
     # (positions are random, so branches would be mispredicted half the time,
     # and float-only code lets the compiler vectorise the particle loop)
     h = 0.5 * q
-    k2 = h - 2.0 * math.floor(0.5 * h)  # (q mod 4) / 2, in {0, 0.5, 1, 1.5}
-    odd = 2.0 * (k2 - math.floor(k2))  # q mod 2
-    sign = 1.0 - 2.0 * math.floor(k2)  # +1 for q mod 4 in {0, 1}, else -1
+    k2 = h - 2.0 * np.floor(0.5 * h)  # (q mod 4) / 2, in {0, 0.5, 1, 1.5}
+    odd = 2.0 * (k2 - np.floor(k2))  # q mod 2
+    sign = 1.0 - 2.0 * np.floor(k2)  # +1 for q mod 4 in {0, 1}, else -1
     s1 = s + odd * (c - s)
     c1 = c - odd * (c + s)
     return sign * s1, sign * c1

@@ -57,9 +57,14 @@ TABLE1_RANGES: dict[str, tuple[float, float]] = {
     "Co": (0.00015, 0.025),
 }
 
-#: default contact duration, as a fraction of D, and steps per collision
-#: (docs/numerics.md: the work-precision study behind them)
+#: ceiling of the default contact duration, as a fraction of D, and steps
+#: per collision (docs/numerics.md: the work-precision study behind them):
+#: TC_OVER_D at D >= TC_FULL_D, falling linearly to TC_OVER_D_DENSE at
+#: D <= TC_DENSE_D (see tc_ceiling)
 TC_OVER_D = 0.075
+TC_OVER_D_DENSE = 0.05
+TC_FULL_D = 0.1
+TC_DENSE_D = 0.04
 SUBSTEPS = 6
 #: the peak overlap (in D) the default T_c is chosen to stay under
 PEAK_OVERLAP = 0.02
@@ -92,6 +97,26 @@ def bond_distance(D: float) -> float:
     return D + 0.5 * (COH_RANGE_OVER_D * D)
 
 
+def tc_ceiling(D: float) -> float:
+    """The default T_c's ceiling as a fraction of D (before the overlap rule).
+
+    0.075 at D >= 0.1, falling linearly to 0.05 at D = 0.04 and constant
+    below. Why: at the dense corner of Table 1 (D = 0.04, phi = 0.09, 430
+    particles) N_f,min rises steadily with T_c (+5.3 flocs per unit of
+    T_c / D) and sits 1.8 standard errors above the reference at 0.075 D;
+    at 0.05 D the bias is below its standard error (docs/numerics.md). The
+    study measured D = 0.1 and D = 0.04 only: in between the ceiling is
+    interpolated, and below 0.04 (outside Table 1) it is not lowered further,
+    an extrapolation the study does not cover.
+    """
+    if D >= TC_FULL_D:
+        return TC_OVER_D
+    if D <= TC_DENSE_D:
+        return TC_OVER_D_DENSE
+    w = (D - TC_DENSE_D) / (TC_FULL_D - TC_DENSE_D)
+    return TC_OVER_D_DENSE + w * (TC_OVER_D - TC_OVER_D_DENSE)
+
+
 def default_numerics(
     D: float,
     v_contact: float,
@@ -106,7 +131,8 @@ def default_numerics(
     dt_limit: the explicit stability limit (Scene.explicit_stability_limit);
     T_c, substeps: what the user gave, kept as given.
 
-    T_c = min(TC_OVER_D, PEAK_OVERLAP / (0.34 v)) D, v = max(2/pi, v_contact):
+    T_c = min(a(D), PEAK_OVERLAP / (0.34 v)) D, v = max(2/pi, v_contact), with
+    a(D) = tc_ceiling(D) (0.075 at D >= 0.1, down to 0.05 at D = 0.04):
     an impact at speed v peaks at an overlap of about 0.34 v T_c, the flow
     drives impacts at up to 2/pi (twice its largest speed), cohesion at up to
     v_contact, so the peak stays below PEAK_OVERLAP = 0.02 D (40 % of the
@@ -116,12 +142,13 @@ def default_numerics(
     frames then land on their nominal times and the last one on t_end.
     Why: `floclab bench accuracy` found no bias of N_f,min, b or t_char
     beyond the seed-to-seed standard error at T_c <= 0.08 D with 6 steps at
-    any Table-1 corner, and a clear one at 0.16 D (St = 9 and Co = 1.5e-4).
+    the N = 50 corners of Table 1, and a clear one at 0.16 D (St = 9 and
+    Co = 1.5e-4); the dense corner needs the lower ceiling of tc_ceiling.
     """
     tc = T_c
     if tc is None:
         v = max(2.0 / math.pi, v_contact)
-        tc = min(TC_OVER_D, PEAK_OVERLAP / (0.34 * v)) * D
+        tc = min(tc_ceiling(D), PEAK_OVERLAP / (0.34 * v)) * D
     if substeps is None:
         need = math.ceil(tc / dt_limit * (1 + 1e-12)) if math.isfinite(dt_limit) else 1
         substeps = max(SUBSTEPS, need)

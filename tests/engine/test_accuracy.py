@@ -28,7 +28,9 @@ from floclab.engine.scene import (
     SAMPLE_QUANTUM,
     SUBSTEPS,
     TC_OVER_D,
+    TC_OVER_D_DENSE,
     default_numerics,
+    tc_ceiling,
 )
 
 #: case -> observable -> (reference mean, reference se, se at the defaults)
@@ -81,9 +83,23 @@ def test_fast_cohesive_impacts_get_a_shorter_contact():
     assert v == pytest.approx(1.99, abs=0.01)
     assert 0.34 * v * s.contact_time <= PEAK_OVERLAP * s.D * (1 + 1e-9)
     assert s.contact_time > 0.9 * PEAK_OVERLAP * s.D / (0.34 * v)  # rounded down by < 10 %
-    # weak cohesion: the flow's impacts (2/pi) set the cap, TC_OVER_D
+    # weak cohesion: the flow's impacts (2/pi) leave the ceiling of D = 0.04
     weak = Scene(D=0.04, phi=0.09, Co=5e-4)
-    assert weak.contact_time == pytest.approx(TC_OVER_D * 0.04)
+    assert weak.contact_time == pytest.approx(TC_OVER_D_DENSE * 0.04)
+
+
+def test_the_ceiling_falls_from_large_to_small_particles():
+    """tc_ceiling: 0.075 at D >= 0.1 (the N = 50 corners), 0.05 at D <= 0.04
+    (the dense corner), linear in between (docs/numerics.md)."""
+    assert tc_ceiling(0.1) == TC_OVER_D == tc_ceiling(0.3)
+    assert tc_ceiling(0.04) == TC_OVER_D_DENSE == tc_ceiling(0.01)
+    assert tc_ceiling(0.07) == pytest.approx(0.5 * (TC_OVER_D + TC_OVER_D_DENSE))
+    grid = [0.03 + 0.005 * k for k in range(20)]
+    values = [tc_ceiling(d) for d in grid]
+    assert all(b >= a for a, b in zip(values, values[1:]))
+    # the Scene follows it (rounded down by less than one step in 0.01)
+    s = Scene(D=0.07, N=40)
+    assert 0.85 * tc_ceiling(0.07) * 0.07 < s.contact_time <= tc_ceiling(0.07) * 0.07
 
 
 @pytest.mark.parametrize(
