@@ -1,11 +1,13 @@
 """Numerical studies of the engine (run from `floclab study ...`).
 
-contact_time_study: the default contact duration T_c is chosen from the
-convergence of the observables (docs/model.md §11.2). T_c is a model parameter
-(the collision is resolved with dt = T_c / 10 in every case), so the study
-varies T_c / D over a factor 8 on the paper's case (N = 50, D = 0.1,
-St = 0.1, Co = 5e-4) and reports N_f,min and b (means and standard errors
-over seeds) for each value.
+contact_time_study and substeps_study: quick convergence checks on the
+paper's case (N = 50, D = 0.1, St = 0.1, Co = 5e-4): N_f,min and b (means
+and standard errors over seeds) against T_c / D (steps per collision at
+their default) or against the steps per collision (T_c at its default).
+T_c is a model parameter, so a change of T_c changes the contacts, not only
+their resolution. The engine's defaults come from the larger
+work-precision study over the Table-1 corners, `floclab bench accuracy`
+(docs/numerics.md).
 """
 
 from __future__ import annotations

@@ -22,7 +22,9 @@ container) without rewriting the database.
 from __future__ import annotations
 
 import dataclasses
+import os
 import shutil
+import tempfile
 from pathlib import Path
 
 TRAJECTORIES = "trajectories"
@@ -64,6 +66,19 @@ def plots_dir(data_dir: str | Path, job_id: str) -> Path:
     path = Path(data_dir).resolve() / PLOTS / job_id
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def write_atomic(path: Path, payload: bytes) -> None:
+    """Write ``payload`` to ``path`` under a temporary name in the same folder
+    and rename it: concurrent readers (and writers of the same file, such as
+    two requests drawing the same plot) see all of a file or none of it."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(payload)
+        os.replace(tmp, path)
+    finally:
+        Path(tmp).unlink(missing_ok=True)
 
 
 def write_trajectory(result, data_dir: str | Path, job_id: str) -> Path:

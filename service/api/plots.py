@@ -8,11 +8,9 @@ atomically, so two requests racing for the same plot both get a whole file.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
-from .. import problems
+from .. import problems, storage
 
 #: plot name -> its title (the routes and the job links use these names)
 PLOTS = {
@@ -39,11 +37,5 @@ def cached_png(name: str, outputs: dict, folder: Path) -> Path:
         raise problems.not_found(
             "this run's summary has no fits to plot (it was analysed without them)"
         )
-    fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".png", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(draw(name, summary))
-        os.replace(tmp, out)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
+    storage.write_atomic(out, draw(name, summary))
     return out

@@ -7,12 +7,11 @@ and the figures without a server.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
 
-from .. import problems, storage
+from .. import problems, storage, sweep_results
 from ..queue import JobRecord, JobStore
 from . import figures
 
@@ -81,58 +80,34 @@ def binary_figure(job: JobRecord, data_dir: Path) -> bytes:
 
 
 # ------------------------------------------------------------------- sweeps
-def run_records(children: list[JobRecord]) -> list[dict[str, Any]]:
-    """Per-run law records (engine.analysis.summarize's ``record``) of successful children."""
+def _sem(stat: dict[str, Any]) -> float | None:
+    """A point's standard error, None for a single run (no spread to show)."""
+    return stat["sem"] if (stat.get("n") or 0) > 1 else None
+
+
+def points(table: dict[str, Any], records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The design points of a sweep table (service.sweep_results.sweep_table)
+    as flat rows for the page and its figures: the parameters as the engine
+    resolved them (N from phi included, from the point's first run record),
+    the seed means of N_f,min, b, t_char and their standard errors."""
+    record_of = {r["job_id"]: r for r in records}
     out = []
-    for child in children:
-        if child.status != "successful":
+    for point in table["points"]:
+        runs = [record_of[i] for i in point["job_ids"] if i in record_of]
+        if not runs:
             continue
-        summary = (child.outputs or {}).get("summary") or {}
-        record = summary.get("record")
-        if record is None:
-            continue
-        out.append({**record, "t_char": summary.get("t_char"), "job_id": child.id})
-    return out
-
-
-def _point_key(inputs: dict) -> str:
-    return json.dumps({k: v for k, v in inputs.items() if k != "seed"}, sort_keys=True)
-
-
-def _mean_sem(values: list[float]) -> tuple[float | None, float | None]:
-    if not values:
-        return None, None
-    mean = sum(values) / len(values)
-    if len(values) < 2:
-        return mean, None
-    var = sum((v - mean) ** 2 for v in values) / (len(values) - 1)
-    return mean, math.sqrt(var / len(values))
-
-
-def points(records: list[dict[str, Any]], children: list[JobRecord]) -> list[dict[str, Any]]:
-    """Seed ensembles: one dict per parameter set with means and standard errors."""
-    inputs_of = {c.id: c.inputs for c in children}
-    groups: dict[str, list[dict]] = {}
-    for rec in records:
-        groups.setdefault(_point_key(inputs_of[rec["job_id"]]), []).append(rec)
-    out = []
-    for recs in groups.values():
-        first = recs[0]
-        n_f_min, n_f_min_sem = _mean_sem([r["n_f_min"] for r in recs])
-        b, b_sem = _mean_sem([r["b"] for r in recs])
-        t_chars = [r["t_char"] for r in recs if r.get("t_char") is not None]
-        t_char, t_char_sem = _mean_sem(t_chars)
+        first = runs[0]
         out.append(
             {
                 **{k: first[k] for k in ("St", "Co", "D", "phi", "rho_s", "W", "N")},
-                "n_runs": len(recs),
-                "n_f_min": n_f_min,
-                "n_f_min_sem": n_f_min_sem,
-                "b": b,
-                "b_sem": b_sem,
-                "t_char": t_char,
-                "t_char_sem": t_char_sem,
-                "t_char_undefined": len(recs) - len(t_chars),
+                "n_runs": point["n_runs"],
+                "n_f_min": point["n_f_min"]["mean"],
+                "n_f_min_sem": _sem(point["n_f_min"]),
+                "b": point["b"]["mean"],
+                "b_sem": _sem(point["b"]),
+                "t_char": point["t_char"]["mean"],
+                "t_char_sem": _sem(point["t_char"]),
+                "t_char_undefined": point["t_char"]["undefined"],
             }
         )
     return sorted(out, key=lambda p: (p["Co"], p["St"], p["D"], p["phi"]))
@@ -146,22 +121,18 @@ def fit_law_jobs(store: JobStore, sweep_id: str) -> list[JobRecord]:
 
 def sweep_view(store: JobStore, job: JobRecord) -> dict[str, Any]:
     """The sweep page: child counts, ensemble points, failures and the law fits of it."""
-    children = store.children(job.id)
-    counts = {s: 0 for s in STATUSES}
-    for child in children:
-        counts[child.status] = counts.get(child.status, 0) + 1
-    records = run_records(children)
-    failed = [
-        {"id": c.id, "status": c.status, "message": c.message}
-        for c in children
-        if c.status in ("failed", "dismissed")
-    ]
+    table = sweep_results.sweep_table(store, job.id)
+    records = sweep_results.sweep_records(store, job.id)
+    counts = {s: 0 for s in STATUSES} | table["counts"]
     return {
-        "n_children": len(children),
+        "n_children": sum(counts.values()),
         "counts": counts,
-        "points": points(records, children),
+        "points": points(table, records),
         "n_records": len(records),
-        "failed": failed,
+        "failed": [
+            {"id": f["job_id"], "status": f["status"], "message": f["message"]}
+            for f in table["failed"]
+        ],
         "fits": fit_law_jobs(store, job.id),
         "comparison": comparison_view(),
     }
@@ -183,7 +154,7 @@ def deviation_figure(store: JobStore, sweep: JobRecord) -> bytes:
     """Law against simulation: the newest refit of this sweep, else the paper's law."""
     from floclab.engine import laws, plots
 
-    records = run_records(store.children(sweep.id))
+    records = sweep_results.sweep_records(store, sweep.id)
     if not records:
         raise problems.not_found("this sweep has no finished runs to compare a law with")
     body = refit_body(store, sweep) or _paper_body()

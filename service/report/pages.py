@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
@@ -150,16 +148,5 @@ def figure(job: JobDep, name: str, store: StoreDep, settings: SettingsDep) -> Re
         return Response(cached.read_bytes(), media_type="image/png")
     png = entry[1](job, store, Path(settings.data_dir))
     if job.terminal:
-        _write_atomic(cached, png)
+        storage.write_atomic(cached, png)
     return Response(png, media_type="image/png")
-
-
-def _write_atomic(path: Path, payload: bytes) -> None:
-    """Write ``payload`` under a temporary name and rename: readers see all or nothing."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(payload)
-        os.replace(tmp, path)
-    finally:
-        Path(tmp).unlink(missing_ok=True)
