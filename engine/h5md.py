@@ -117,11 +117,30 @@ def _element(group: h5py.Group, name: str, value: np.ndarray, step, time, **data
     return element
 
 
+#: frames per chunk of a compressed time series, and the gzip level
+CHUNK_FRAMES = 16
+GZIP_LEVEL = 1
+
+
 def _compressed(array: np.ndarray) -> dict:
+    """Storage of a time series: gzip (level 1) with shuffle, 16 frames a chunk.
+
+    Positions and velocities are float64 of high entropy: gzip saves only
+    ~30 % whatever its level, so the fastest level is used; one-frame chunks
+    made writing slower than the run itself for small scenes (measured on a
+    153-particle, 401-frame run: 0.16 s at level 4 with one-frame chunks,
+    0.11 s and 7 % smaller at level 1 with 16-frame chunks, 0.025 s and
+    40 % larger uncompressed). Reading one frame decompresses its chunk's 16.
+    """
     if array.ndim < 2 or array.size < 4096:
         return {}
-    chunks = (1,) + array.shape[1:]
-    return {"compression": "gzip", "compression_opts": 4, "shuffle": True, "chunks": chunks}
+    chunks = (min(CHUNK_FRAMES, array.shape[0]),) + array.shape[1:]
+    return {
+        "compression": "gzip",
+        "compression_opts": GZIP_LEVEL,
+        "shuffle": True,
+        "chunks": chunks,
+    }
 
 
 def _with_z(xy: np.ndarray) -> np.ndarray:
