@@ -57,8 +57,31 @@ def calibrations() -> list[dict[str, Any]]:
 
 
 def default_calibration(law_id: str) -> dict[str, Any] | None:
-    """The shipped calibration of a law on the laboratory series (id ``lab-<law>``)."""
-    for item in calibrations():
-        if item["id"] == f"lab-{law_id}":
-            return item
-    return None
+    """The shipped calibration of a law on the laboratory series (id ``lab-<law>``),
+    as :func:`calibration_coefficients` gives it."""
+    return calibration_coefficients(f"lab-{law_id}")
+
+
+@lru_cache(maxsize=1)
+def _coefficients_by_id() -> dict[str, str]:
+    """id -> JSON of the shipped calibration reduced to what a prediction reads."""
+    return {
+        item["id"]: json.dumps(
+            {
+                **{k: item.get(k) for k in ("id", "name", "model", "law_id")},
+                "result": {"coefficients": item["result"]["coefficients"]},
+            }
+        )
+        for item in calibrations()
+    }
+
+
+def calibration_coefficients(calibration_id: str) -> dict[str, Any] | None:
+    """A shipped calibration without its fit's details: {id, name, model, law_id,
+    result: {coefficients}} (a fresh copy each call), None when there is none.
+
+    ``predict`` evaluates a law with one on every request; the whole file
+    (190 kB of fitted curves) took about 4 ms to parse, the calibration's
+    coefficients take microseconds."""
+    text = _coefficients_by_id().get(calibration_id)
+    return None if text is None else json.loads(text)

@@ -15,6 +15,7 @@ Decisions (documented in docs/analysis.md too):
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Literal
 
@@ -172,8 +173,15 @@ def _log_inputs(St, Co, D, phi, rho_s, W) -> dict[str, np.ndarray]:
     return logs
 
 
+@functools.lru_cache(maxsize=1)
+def _paper_law() -> FittedLaw:
+    """One paper's law for the evaluations here, which only read it (building
+    it validates four models: about 60 us, a sixth of a prediction)."""
+    return paper_law()
+
+
 def _law(law: FittedLaw | None) -> FittedLaw:
-    return paper_law() if law is None else law
+    return _paper_law() if law is None else law
 
 
 def n_max(

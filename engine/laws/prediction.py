@@ -16,11 +16,12 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from .. import units
 from .evaluation import (
     FittedLaw,
-    b_coefficient,
+    _b_logs,
+    _log_inputs,
+    _n_max_logs,
+    _paper_law,
     floc_diameter,
-    n_max,
     nbar,
-    paper_law,
     table1_warnings,
 )
 
@@ -171,7 +172,7 @@ def _resolve_law(law_id: str, law: FittedLaw | None) -> FittedLaw:
     if law is not None:
         return law
     if law_id == "paper":
-        return paper_law()
+        return _paper_law()  # read only here: one instance for every prediction
     if law_id == "floclab":
         from .. import shipped
 
@@ -185,9 +186,9 @@ def _resolve_calibration(request: PredictRequest, calibration: dict | None) -> d
     from .. import shipped
 
     if request.calibration is not None:
-        for item in shipped.calibrations():
-            if item["id"] == request.calibration:
-                return item
+        item = shipped.calibration_coefficients(request.calibration)
+        if item is not None:
+            return item
         raise ValueError(f"calibration: {request.calibration!r} is not known here; pass it")
     if request.wants_default_calibration():
         return shipped.default_calibration(request.law_id())
@@ -239,8 +240,9 @@ def predict(
         assert d is not None  # the request's validator asks for exactly one kind
         inputs = {k: getattr(d, k) for k in ("St", "Co", "D", "phi", "rho_s", "W")}
         T, D_p, cap = 1.0, d.D, d.N
-    nmax = float(n_max(**inputs, N=cap, a1=a1, law=law))
-    b = float(b_coefficient(**inputs, a2=a2, law=law))
+    logs = _log_inputs(**inputs)  # once for both parts of the law (n_max, b_coefficient)
+    nmax = float(_n_max_logs(logs, cap, a1, law))
+    b = float(_b_logs(logs, inputs["St"], a2, law))
     n_int = 1.0 if request.D_0 is None else (request.D_0 / D_p) ** request.n_f
     if n_int < 1.0:
         raise ValueError(f"D_0={request.D_0} is smaller than the primary particle D_p={D_p}")

@@ -28,6 +28,8 @@ import json
 import math
 from typing import Any
 
+from pydantic_core import to_json
+
 from .. import problems
 
 #: nesting depth of objects/arrays a request may have (the deepest input is 4)
@@ -113,6 +115,20 @@ def non_finite(value: Any) -> tuple[str | int, ...] | None:
         elif isinstance(item, list | tuple):
             stack.extend((v, (*where, i)) for i, v in reversed(list(enumerate(item))))
     return None
+
+
+def all_finite(value: Any) -> bool:
+    """True when no float in the JSON-safe ``value`` is inf or NaN.
+
+    The same answer as ``non_finite(value) is None`` at a fraction of the
+    cost for a large document (a predict result: 40 us against 230 us):
+    pydantic-core serializes in Rust and writes a non-finite float as the
+    token ``NaN``, ``Infinity`` or ``-Infinity``. Only when one of those
+    words appears (in a string, perhaps) does the walk look closer."""
+    raw = to_json(value, inf_nan_mode="constants")
+    if b"NaN" not in raw and b"Infinity" not in raw:
+        return True
+    return non_finite(value) is None
 
 
 def check_finite(value: Any) -> None:

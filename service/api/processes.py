@@ -272,17 +272,21 @@ INLINE_CHECK_BYTES = 16_384
 async def validated_inputs(request: Request, process: ProcessDep) -> Execution:
     """The checked inputs of the request (see :func:`checked_inputs`).
 
-    A process whose references are looked up in the store (fit-law, predict),
-    a sweep (its limits expand every scene) or a large body is checked in the
+    A sweep (its limits expand every scene) or a large body is checked in the
     thread pool; anything else on the event loop (a thread hop would cost
-    more than the check).
+    more than the check), and then the references a process looks up in the
+    store (fit-law's jobs, predict's stored law or calibration) in the pool.
+    predict with the paper's law and its shipped calibration reads nothing
+    (:func:`_reads_nothing`) and never leaves the event loop.
     """
     state = request.app.state
     raw = await request.body()
-    refs = getattr(process, "references", None)
-    if refs is None and process.id != "sweep" and len(raw) <= INLINE_CHECK_BYTES:
-        return checked_inputs(process, raw, state.settings, state.store)
-    return await run_in_threadpool(checked_inputs, process, raw, state.settings, state.store)
+    if process.id == "sweep" or len(raw) > INLINE_CHECK_BYTES:
+        return await run_in_threadpool(checked_inputs, process, raw, state.settings, state.store)
+    execution = checked_inputs(process, raw, state.settings, None)  # no store: no references
+    if process.references is not None and not _reads_nothing(process, execution.inputs):
+        await run_in_threadpool(process.check_references, execution.model, state.store)
+    return execution
 
 
 def wants_async(prefer: str | None) -> bool:
@@ -431,7 +435,7 @@ def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any
         outputs = execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
     except ValueError as exc:  # raised by the law for inputs it cannot evaluate
         raise problems.bad_inputs(str(exc)) from None
-    where = body.non_finite(outputs)
+    where = None if body.all_finite(outputs) else body.non_finite(outputs)
     if where is not None:  # JSON has no inf/NaN: the law cannot be evaluated there
         field = ".".join(str(part) for part in where)
         raise problems.bad_inputs(

@@ -39,8 +39,16 @@ def check_references(request: Any, store: Any) -> None:
 
 def _first_non_finite(result: dict) -> str | None:
     for key, value in result.items():
-        values = value if isinstance(value, list) else [value]
-        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+        if isinstance(value, float):
+            finite = math.isfinite(value)
+        elif isinstance(value, list):
+            try:  # a curve (numbers only): the C loop costs a tenth of a generator's
+                finite = all(map(math.isfinite, value))
+            except TypeError:  # not only numbers (the warnings): each float
+                finite = all(math.isfinite(v) for v in value if isinstance(v, float))
+        else:
+            continue
+        if not finite:
             return key
     return None
 
