@@ -34,6 +34,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from .. import problems
+from ..auth import SECURITY_SCHEMES
 
 PROBLEM_REF = "#/components/schemas/ProblemDocument"
 WRITES = ("post", "put", "patch", "delete")
@@ -222,9 +223,10 @@ def build(app: FastAPI, extra_models: dict[str, Any]) -> dict[str, Any]:
     for unused in ("HTTPValidationError", "ValidationError"):
         components.pop(unused, None)
     token = bool(app.state.settings.api_token)
-    schemes = schema.get("components", {}).get("securitySchemes", {})
-    if not token:
-        schema["components"].pop("securitySchemes", None)
+    schemes = SECURITY_SCHEMES if token else {}
+    schema["components"].pop("securitySchemes", None)
+    if schemes:
+        schema["components"]["securitySchemes"] = copy.deepcopy(schemes)
     for path, item in schema.get("paths", {}).items():
         for method in METHODS:
             operation = item.get(method)

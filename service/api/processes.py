@@ -43,9 +43,9 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
-from fastapi import APIRouter, Depends, Header, Request
+from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
@@ -314,8 +314,37 @@ def sync_refusal(process: Process, execution: Execution, settings: Any) -> str |
     return None
 
 
+#: the longest Idempotency-Key accepted (a longer one is a 422)
+MAX_IDEMPOTENCY_KEY = 255
+
+#: the request headers of an execution, as FastAPI's Header parameters declared them
+EXECUTE_HEADERS: list[dict[str, Any]] = [
+    {
+        "description": "'respond-async' to queue a job, 'respond-sync' to wait for it",
+        "in": "header",
+        "name": "prefer",
+        "required": False,
+        "schema": {
+            "anyOf": [{"type": "string"}, {"type": "null"}],
+            "description": "'respond-async' to queue a job, 'respond-sync' to wait for it",
+            "title": "Prefer",
+        },
+    },
+    {
+        "in": "header",
+        "name": "idempotency-key",
+        "required": False,
+        "schema": {
+            "anyOf": [{"maxLength": MAX_IDEMPOTENCY_KEY, "type": "string"}, {"type": "null"}],
+            "title": "Idempotency-Key",
+        },
+    },
+]
+
+
 @router.post(
     "/processes/{process_id}/execution",
+    openapi_extra={"parameters": EXECUTE_HEADERS},
     summary="Execute a process (queue a job; predict inline; a small simulate synchronously)",
     status_code=201,
     response_model=StatusInfo,
@@ -336,22 +365,30 @@ def sync_refusal(process: Process, execution: Execution, settings: Any) -> str |
         },
     },
 )
-async def execute(
-    request: Request,
-    process: ProcessDep,
-    execution: Annotated[Execution, Depends(validated_inputs)],
-    prefer: Annotated[
-        str | None,
-        Header(description="'respond-async' to queue a job, 'respond-sync' to wait for it"),
-    ] = None,
-    idempotency_key: Annotated[str | None, Header(max_length=255)] = None,
-):
+async def execute(request: Request, process: ProcessDep):
+    # The body and the two headers are read here, not declared as a
+    # dependency and Header parameters: FastAPI's dependency solving was
+    # about a third of a synchronous predict's CPU. The headers are declared
+    # in the OpenAPI document through openapi_extra (EXECUTE_HEADERS) and
+    # checked as FastAPI checked them (MAX_IDEMPOTENCY_KEY).
     # The app's parts come from app.state rather than three more
-    # dependencies: FastAPI's dependency solving is a good part of a small
-    # request's CPU. Blocking work (a stored law read from the database, a
-    # submission's write, a synchronous wait) goes to the thread pool, once;
-    # predict with the paper's law is CPU only (~0.2 ms) and runs here: a
-    # thread hop would cost half of it.
+    # dependencies, for the same reason. Blocking work (a stored law read
+    # from the database, a submission's write, a synchronous wait) goes to
+    # the thread pool, once; predict with the paper's law is CPU only and
+    # runs here: a thread hop would cost a good part of it.
+    execution = await validated_inputs(request, process)
+    prefer = request.headers.get("prefer")
+    idempotency_key = request.headers.get("idempotency-key")
+    if idempotency_key is not None and len(idempotency_key) > MAX_IDEMPOTENCY_KEY:
+        raise problems.invalid_input(
+            [
+                {
+                    "loc": ("header", "idempotency-key"),
+                    "msg": f"String should have at most {MAX_IDEMPOTENCY_KEY} characters",
+                    "type": "string_too_long",
+                }
+            ]
+        )
     state = request.app.state
     settings, store, executor = state.settings, state.store, state.executor
     base_url = str(request.base_url)
