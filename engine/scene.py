@@ -318,7 +318,10 @@ class Scene(BaseModel):
 
     @property
     def time_step(self) -> float:
-        return self.dt if self.dt is not None else self.contact_time / self.steps_per_collision
+        if self.dt is not None:
+            return self.dt
+        contact_time, substeps = self._numerics()  # one evaluation for both (validation
+        return contact_time / substeps  # and the limits read time_step a dozen times)
 
     @property
     def sample_interval(self) -> float:

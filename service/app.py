@@ -23,6 +23,7 @@ from fastapi import Depends, FastAPI
 from . import __version__, db, problems, storage
 from .api import calibrations, jobs, landing, laws, openapi, processes, sweeps
 from .api.body_limit import BodySizeLimit
+from .api.deps import store_threads
 from .api.methods import HeadAndOptions
 from .auth import guard_writes
 from .executors import make_executor
@@ -55,6 +56,7 @@ async def lifespan(app: FastAPI):
         executor = SupervisedExecutor(settings, store).start()
     watcher = JobWatcher(store)
     app.state.store, app.state.executor, app.state.watcher = store, executor, watcher
+    app.state.read_threads, app.state.write_thread = store_threads()
     app.state.reconciler = reconciler
     if reconciler is not None:
         reconciler.start()
@@ -64,6 +66,8 @@ async def lifespan(app: FastAPI):
         if reconciler is not None:
             reconciler.stop()
         watcher.close()
+        app.state.read_threads.shutdown(wait=True)
+        app.state.write_thread.shutdown(wait=True)
         executor.shutdown()
         store.close()
 
@@ -147,6 +151,7 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> Fa
     app.state.executor = None
     app.state.watcher = None
     app.state.reconciler = None
+    app.state.read_threads = app.state.write_thread = None
 
     problems.install(app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)

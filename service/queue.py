@@ -481,8 +481,13 @@ class JobStore:
         idempotency_key: str | None = None,
         parent_id: str | None = None,
         max_attempts: int | None = None,
+        model: Any = None,
     ) -> tuple[JobRecord, bool]:
         """Queue a job; returns ``(record, created)``.
+
+        ``model``: the inputs already validated as the process's model (the
+        API has them), which the content key then reads instead of
+        validating ``inputs`` again.
 
         With an ``idempotency_key``: the same key and the same request give
         back the first job (``created`` False); the same key with a different
@@ -495,7 +500,8 @@ class JobStore:
         digest = request_hash(process, inputs, parent_id)
         from .reuse import key_of
 
-        content_key = key_of(process, inputs)  # simulate jobs: reuse of finished runs
+        # simulate jobs: reuse of finished runs
+        content_key = key_of(process, inputs if model is None else model)
         # SQLAlchemy Core, not the ORM: a submission is one INSERT, and the
         # unit of work would cost twice the transaction itself.
         table = Job.__table__

@@ -66,8 +66,9 @@ def content_key(inputs: dict | Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def key_of(process: str, inputs: dict) -> str | None:
-    """The content key of a job's request: simulate jobs only (None otherwise or if invalid)."""
+def key_of(process: str, inputs: dict | Any) -> str | None:
+    """The content key of a job's request (its inputs, or them validated as a Scene):
+    simulate jobs only (None otherwise or if invalid)."""
     if process != "simulate":
         return None
     try:

@@ -5,15 +5,18 @@ checked: an unknown process or job never reaches the route body, it is a
 404 problem raised here. Every dependency is ``async def``: FastAPI runs a
 plain ``def`` dependency in the thread pool, a hand-off and back that costs
 more CPU than most of them do. ``get_job`` sends its one database read to
-the pool itself, once.
+a thread itself, once (:func:`read_in_thread`).
 """
 
 from __future__ import annotations
 
-from typing import Annotated
+import asyncio
+import functools
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import Annotated, Any, TypeVar
 
 from fastapi import Depends, Path, Request
-from fastapi.concurrency import run_in_threadpool
 
 from .. import problems
 from ..executors import Executor
@@ -21,6 +24,43 @@ from ..processes import PROCESSES, Process
 from ..queue import JobRecord, JobStore
 from ..settings import Settings
 from ..watch import JobWatcher
+
+T = TypeVar("T")
+
+#: threads of the job lookups and lists (each keeps its own SQLite connection)
+READ_THREADS = 4
+
+
+def store_threads() -> tuple[ThreadPoolExecutor, ThreadPoolExecutor]:
+    """The pools of :func:`read_in_thread` and :func:`write_in_thread` (one pair per app).
+
+    Writes get one thread: the store serializes them anyway (one SQLite
+    writer, and a lock in :class:`~floclab.service.queue.JobStore`), and
+    a write waiting for another process's lock then holds no read thread.
+    """
+    reads = ThreadPoolExecutor(READ_THREADS, thread_name_prefix="floclab-read")
+    return reads, ThreadPoolExecutor(1, thread_name_prefix="floclab-write")
+
+
+async def _in_thread(pool: ThreadPoolExecutor, fn: Callable[..., T], *args, **kwargs) -> T:
+    """``fn(*args, **kwargs)`` on ``pool``, awaited.
+
+    AnyIO's thread pool (FastAPI's ``run_in_threadpool``) spends about
+    110-140 us of CPU around each call at 50 concurrent requests, the event
+    loop's own executor 30-50 us: more than a job lookup itself costs
+    (20 us of SQLite work), and a good part of a submission."""
+    loop = asyncio.get_running_loop()
+    return await loop.run_in_executor(pool, functools.partial(fn, *args, **kwargs))
+
+
+async def read_in_thread(request: Request, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """A short blocking read of the store (a lookup, a page) on the app's read threads."""
+    return await _in_thread(request.app.state.read_threads, fn, *args, **kwargs)
+
+
+async def write_in_thread(request: Request, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """A write of the store (a submission) on the app's write thread."""
+    return await _in_thread(request.app.state.write_thread, fn, *args, **kwargs)
 
 
 async def get_settings(request: Request) -> Settings:
@@ -59,7 +99,7 @@ async def get_process(
 async def get_job(
     job_id: Annotated[str, Path(description="job identifier")], request: Request
 ) -> JobRecord:
-    record = await run_in_threadpool(request.app.state.store.get, job_id)
+    record = await read_in_thread(request, request.app.state.store.get, job_id)
     if record is None:
         raise problems.no_such_job(job_id)
     return record

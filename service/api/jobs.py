@@ -13,6 +13,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, RedirectResponse, Response, StreamingResponse
 from pydantic import BaseModel
+from pydantic_core import to_json
 
 from .. import html, problems
 from ..processes import PROCESSES
@@ -20,9 +21,9 @@ from ..queue import COMPILING_PREFIX, Cursor, JobRecord
 from ..settings import Settings
 from ..storage import delete_job_files, existing_trajectory_path, plots_dir
 from . import plots
-from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep, WatcherDep
+from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep, WatcherDep, read_in_thread
 from .links import TRAJECTORY_PROCESSES, job_links
-from .models import JSON, JobList, JobStatus, Link, StatusInfo
+from .models import JSON, JobList, JobStatus, StatusInfo
 from .outputs import results_document
 
 router = APIRouter(tags=["jobs"])
@@ -38,22 +39,38 @@ MAX_OFFSET = 1_000_000_000
 KEEPALIVE_SECONDS = 15.0
 
 
+def status_document(job: JobRecord) -> dict[str, Any]:
+    """The statusInfo of ``job`` as :class:`StatusInfo` serializes it, built as a dict.
+
+    Every status answer, submission and job of a list has one: building the
+    model and its Link models and serializing them through their
+    ``Document`` serializer cost about four times as much (41-49 us against
+    10-12 us for a successful simulation's nine links).
+    The members are StatusInfo's, in its order, unset ones left out
+    (``tests/service/test_api.py`` checks that the two agree).
+    """
+    doc = {
+        "jobID": job.id,
+        "processID": job.process,
+        "type": "process",
+        "status": job.status,
+        "message": job.message,
+        "progress": int(round(job.progress)),
+        "created": job.created,
+        "started": job.started,
+        "finished": job.finished,
+        "updated": job.updated,
+        "parentID": job.parent_id,
+        "attempts": job.attempts,
+        "compiling": bool(job.message and job.message.startswith(COMPILING_PREFIX)),
+        "links": job_links(job),
+    }
+    return {key: value for key, value in doc.items() if value is not None}
+
+
 def status_info(job: JobRecord) -> StatusInfo:
-    return StatusInfo(
-        jobID=job.id,
-        processID=job.process,
-        status=job.status,
-        message=job.message,
-        progress=int(round(job.progress)),
-        created=job.created,
-        started=job.started,
-        finished=job.finished,
-        updated=job.updated,
-        parentID=job.parent_id,
-        attempts=job.attempts,
-        compiling=bool(job.message and job.message.startswith(COMPILING_PREFIX)),
-        links=job_links(job),
-    )
+    """The statusInfo of ``job`` as a model (the events stream, tests)."""
+    return StatusInfo.model_validate(status_document(job))
 
 
 def json_response(document: BaseModel, status_code: int = 200, headers=None) -> Response:
@@ -64,6 +81,12 @@ def json_response(document: BaseModel, status_code: int = 200, headers=None) -> 
     second time (a third of a small route's CPU).
     """
     return Response(document.model_dump_json(), status_code, headers, media_type="application/json")
+
+
+def json_bytes(document: dict[str, Any], status_code: int = 200, headers=None) -> Response:
+    """A document built as a dict (:func:`status_document`) serialized by pydantic-core
+    (datetimes as StatusInfo writes them)."""
+    return Response(to_json(document), status_code, headers, media_type="application/json")
 
 
 def _relative(request: Request, **params) -> str:
@@ -123,7 +146,8 @@ async def list_jobs(
     if html.wants_html(request):  # a person's browser: the report's job index, same filters
         return RedirectResponse(_report_index(status, processID or process, parent), 303)
     after = _cursor(cursor)
-    page = await run_in_threadpool(
+    page = await read_in_thread(
+        request,
         store.page,
         status,
         processID or process,
@@ -132,25 +156,22 @@ async def list_jobs(
         offset=offset,
         after=after,
     )
-    links = [
-        Link(href=_relative(request, cursor=cursor, offset=offset or None), rel="self", type=JSON)
-    ]
+    # a JobList as a dict (see status_document), links as Link serializes them
+    links = [{"href": _relative(request, cursor=cursor, offset=offset or None), "rel": "self"}]
     if page.next is not None:
-        links.append(
-            Link(href=_relative(request, cursor=page.next.encode()), rel="next", type=JSON)
-        )
+        links.append({"href": _relative(request, cursor=page.next.encode()), "rel": "next"})
     if offset > 0:
         previous = max(0, offset - limit) or None
-        links.append(
-            Link(href=_relative(request, cursor=cursor, offset=previous), rel="prev", type=JSON)
-        )
-    return json_response(
-        JobList(
-            jobs=[status_info(r) for r in page.jobs],
-            links=links,
-            numberMatched=page.total or 0,
-            numberReturned=len(page.jobs),
-        )
+        links.append({"href": _relative(request, cursor=cursor, offset=previous), "rel": "prev"})
+    for link in links:
+        link["type"] = JSON
+    return json_bytes(
+        {
+            "jobs": [status_document(r) for r in page.jobs],
+            "links": links,
+            "numberMatched": page.total or 0,
+            "numberReturned": len(page.jobs),
+        }
     )
 
 
@@ -164,7 +185,7 @@ async def get_status(request: Request, job: JobDep):
     if html.wants_html(request):  # a page of the report: it reads more, in the thread pool
         state = request.app.state
         return await run_in_threadpool(job_page, request, job, state.store, state.settings)
-    return json_response(status_info(job))
+    return json_bytes(status_document(job))
 
 
 def job_page(request: Request, job: JobRecord, store, settings: Settings):
@@ -181,8 +202,8 @@ def job_page(request: Request, job: JobRecord, store, settings: Settings):
     summary="Dismiss a job: a running one is stopped, a finished one loses its results",
 )
 async def dismiss(job: JobDep, executor: ExecutorDep, settings: SettingsDep, store: StoreDep):
-    return json_response(
-        status_info(await run_in_threadpool(_dismiss, job.id, executor, store, settings))
+    return json_bytes(
+        status_document(await run_in_threadpool(_dismiss, job.id, executor, store, settings))
     )
 
 

@@ -14,49 +14,31 @@ def job_href(job_id: str) -> str:
     return f"/jobs/{job_id}"
 
 
-def job_links(job: JobRecord) -> list[Link]:
+def _link(href: str, rel: str, type: str, title: str) -> dict[str, str]:
+    return {"href": href, "rel": rel, "type": type, "title": title}
+
+
+def job_links(job: JobRecord) -> list[dict[str, str]]:
+    """The links of a job's statusInfo, as :class:`Link` serializes them (plain dicts,
+    see :func:`floclab.service.api.jobs.status_document`)."""
     href = job_href(job.id)
     links = [
-        Link(href=href, rel="self", type=JSON, title="status of this job"),
-        Link(
-            href=f"{href}/events",
-            rel="monitor",
-            type="text/event-stream",
-            title="progress as Server-Sent Events",
-        ),
-        Link(
-            href=f"/processes/{job.process}",
-            rel="process",
-            type=JSON,
-            title=f"process {job.process}",
-        ),
+        _link(href, "self", JSON, "status of this job"),
+        _link(f"{href}/events", "monitor", "text/event-stream", "progress as Server-Sent Events"),
+        _link(f"/processes/{job.process}", "process", JSON, f"process {job.process}"),
     ]
     if job.parent_id:
-        links.append(
-            Link(href=job_href(job.parent_id), rel="up", type=JSON, title="the sweep of this run")
-        )
+        links.append(_link(job_href(job.parent_id), "up", JSON, "the sweep of this run"))
     if job.process == "sweep":
-        links.append(
-            Link(
-                href=f"/jobs?parent={job.id}",
-                rel="items",
-                type=JSON,
-                title="the runs of this sweep",
-            )
-        )
+        links.append(_link(f"/jobs?parent={job.id}", "items", JSON, "the runs of this sweep"))
     if job.status == "successful":
-        links.append(Link(href=f"{href}/results", rel=REL_RESULTS, type=JSON, title="results"))
+        links.append(_link(f"{href}/results", REL_RESULTS, JSON, "results"))
         if job.process in TRAJECTORY_PROCESSES:
             links.append(
-                Link(
-                    href=f"{href}/trajectory",
-                    rel="enclosure",
-                    type="application/x-hdf5",
-                    title="H5MD trajectory",
-                )
+                _link(f"{href}/trajectory", "enclosure", "application/x-hdf5", "H5MD trajectory")
             )
             links += [
-                Link(href=f"{href}/plots/{name}.png", rel="preview", type="image/png", title=title)
+                _link(f"{href}/plots/{name}.png", "preview", "image/png", title)
                 for name, title in PLOTS.items()
             ]
     return links

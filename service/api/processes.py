@@ -54,8 +54,8 @@ from pydantic_core import to_json
 from .. import html, problems
 from ..processes import PROCESSES, InputError, LimitError, Process, execute_inline
 from . import body
-from .deps import ProcessDep
-from .jobs import json_response, require_successful, status_info
+from .deps import ProcessDep, write_in_thread
+from .jobs import json_bytes, require_successful, status_document
 from .links import job_href, process_links
 from .models import (
     InputDescription,
@@ -407,8 +407,13 @@ async def execute(request: Request, process: ProcessDep):
         )
     sync = wants_sync(prefer) and not wants_async(prefer)  # both asked: async wins
     refusal = sync_refusal(process, execution, settings) if sync else None
-    record, created = await run_in_threadpool(
-        executor.submit, process.id, execution.inputs, idempotency_key=idempotency_key
+    record, created = await write_in_thread(
+        request,
+        executor.submit,
+        process.id,
+        execution.inputs,
+        idempotency_key=idempotency_key,
+        model=execution.model,
     )
     headers = {"Idempotent-Replayed": "true"} if not created else {}
     if sync and refusal is None:
@@ -428,10 +433,10 @@ async def execute(request: Request, process: ProcessDep):
     headers["Location"] = job_href(record.id)
     if wants_async(prefer):
         headers["Preference-Applied"] = "respond-async"
-    info = status_info(record)
+    info = status_document(record)
     if refusal is not None:
-        info.message = refusal
-    return json_response(info, 201, headers)
+        info["message"] = refusal
+    return json_bytes(info, 201, headers)
 
 
 def _reads_nothing(process: Process, inputs: dict[str, Any]) -> bool:

@@ -371,6 +371,67 @@ def test_async_submission_gives_201_location_and_status(client):
     assert {"self", "monitor"} <= rels
 
 
+@pytest.mark.parametrize(
+    "process, status, message, parent, started",
+    [
+        ("simulate", "accepted", "queued", None, False),
+        ("simulate", "accepted", "compiling: the engine", None, False),
+        ("simulate", "successful", None, "a-sweep", True),
+        ("sweep", "running", "3 of 5 runs finished", None, True),
+        ("fit-law", "failed", "no runs", None, True),
+    ],
+)
+def test_status_documents_are_what_the_status_model_serializes(
+    process, status, message, parent, started
+):
+    """The routes build statusInfo as dicts (jobs.status_document) for speed: the
+    same members, order, links and time format as the StatusInfo model writes."""
+    import datetime as dt
+
+    from floclab.service.api.jobs import status_document
+    from floclab.service.api.links import job_links
+    from floclab.service.api.models import Link, StatusInfo
+    from floclab.service.queue import JobRecord
+    from pydantic_core import to_json
+
+    now = dt.datetime(2026, 1, 2, 3, 4, 5, 678901, tzinfo=dt.UTC)
+    job = JobRecord(
+        id="0b9a2c5e-0000-4000-8000-000000000001",
+        process=process,
+        status=status,
+        inputs={},
+        outputs=None,
+        message=message,
+        progress=37.6,
+        parent_id=parent,
+        idempotency_key=None,
+        attempts=1 if started else 0,
+        max_attempts=3,
+        worker_id=None,
+        lease_expires=None,
+        created=now,
+        started=now + dt.timedelta(seconds=1) if started else None,
+        finished=now + dt.timedelta(seconds=9) if status in ("successful", "failed") else None,
+        updated=now + dt.timedelta(seconds=9),
+    )
+    model = StatusInfo(
+        jobID=job.id,
+        processID=job.process,
+        status=job.status,  # type: ignore[arg-type]
+        message=job.message,
+        progress=38,
+        created=job.created,
+        started=job.started,
+        finished=job.finished,
+        updated=job.updated,
+        parentID=job.parent_id,
+        attempts=job.attempts,
+        compiling=message is not None and message.startswith("compiling: "),
+        links=[Link(**link) for link in job_links(job)],
+    )
+    assert to_json(status_document(job)) == model.model_dump_json().encode()
+
+
 def test_async_only_process_is_queued_without_prefer(client):
     r = client.post("/processes/simulate/execution", json={"inputs": SMALL_SCENE})
     assert r.status_code == 201 and "preference-applied" not in r.headers
