@@ -27,8 +27,11 @@ from ..watch import JobWatcher
 
 T = TypeVar("T")
 
-#: threads of the job lookups and lists (each keeps its own SQLite connection)
-READ_THREADS = 4
+#: threads of the job lookups and lists (each keeps its own SQLite connection): two,
+#: so that one slow read (a page of a filter set without its index) does not hold
+#: every lookup; more cost more in GIL hand-offs than they overlap (GET /jobs/{id}
+#: at 50 connections, server CPU per request: 0.61 ms with 1, 0.68 with 2, 1.09 with 4)
+READ_THREADS = 2
 
 
 def store_threads() -> tuple[ThreadPoolExecutor, ThreadPoolExecutor]:
