@@ -43,9 +43,9 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
-from fastapi import APIRouter, Depends, Header, Request
+from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
@@ -54,8 +54,8 @@ from pydantic_core import to_json
 from .. import html, problems
 from ..processes import PROCESSES, InputError, LimitError, Process, execute_inline
 from . import body
-from .deps import ProcessDep
-from .jobs import json_response, require_successful, status_info
+from .deps import ProcessDep, write_in_thread
+from .jobs import json_bytes, require_successful, status_document
 from .links import job_href, process_links
 from .models import (
     InputDescription,
@@ -272,17 +272,21 @@ INLINE_CHECK_BYTES = 16_384
 async def validated_inputs(request: Request, process: ProcessDep) -> Execution:
     """The checked inputs of the request (see :func:`checked_inputs`).
 
-    A process whose references are looked up in the store (fit-law, predict),
-    a sweep (its limits expand every scene) or a large body is checked in the
+    A sweep (its limits expand every scene) or a large body is checked in the
     thread pool; anything else on the event loop (a thread hop would cost
-    more than the check).
+    more than the check), and then the references a process looks up in the
+    store (fit-law's jobs, predict's stored law or calibration) in the pool.
+    predict with the paper's law and its shipped calibration reads nothing
+    (:func:`_reads_nothing`) and never leaves the event loop.
     """
     state = request.app.state
     raw = await request.body()
-    refs = getattr(process, "references", None)
-    if refs is None and process.id != "sweep" and len(raw) <= INLINE_CHECK_BYTES:
-        return checked_inputs(process, raw, state.settings, state.store)
-    return await run_in_threadpool(checked_inputs, process, raw, state.settings, state.store)
+    if process.id == "sweep" or len(raw) > INLINE_CHECK_BYTES:
+        return await run_in_threadpool(checked_inputs, process, raw, state.settings, state.store)
+    execution = checked_inputs(process, raw, state.settings, None)  # no store: no references
+    if process.references is not None and not _reads_nothing(process, execution.inputs):
+        await run_in_threadpool(process.check_references, execution.model, state.store)
+    return execution
 
 
 def wants_async(prefer: str | None) -> bool:
@@ -310,8 +314,37 @@ def sync_refusal(process: Process, execution: Execution, settings: Any) -> str |
     return None
 
 
+#: the longest Idempotency-Key accepted (a longer one is a 422)
+MAX_IDEMPOTENCY_KEY = 255
+
+#: the request headers of an execution, as FastAPI's Header parameters declared them
+EXECUTE_HEADERS: list[dict[str, Any]] = [
+    {
+        "description": "'respond-async' to queue a job, 'respond-sync' to wait for it",
+        "in": "header",
+        "name": "prefer",
+        "required": False,
+        "schema": {
+            "anyOf": [{"type": "string"}, {"type": "null"}],
+            "description": "'respond-async' to queue a job, 'respond-sync' to wait for it",
+            "title": "Prefer",
+        },
+    },
+    {
+        "in": "header",
+        "name": "idempotency-key",
+        "required": False,
+        "schema": {
+            "anyOf": [{"maxLength": MAX_IDEMPOTENCY_KEY, "type": "string"}, {"type": "null"}],
+            "title": "Idempotency-Key",
+        },
+    },
+]
+
+
 @router.post(
     "/processes/{process_id}/execution",
+    openapi_extra={"parameters": EXECUTE_HEADERS},
     summary="Execute a process (queue a job; predict inline; a small simulate synchronously)",
     status_code=201,
     response_model=StatusInfo,
@@ -332,22 +365,30 @@ def sync_refusal(process: Process, execution: Execution, settings: Any) -> str |
         },
     },
 )
-async def execute(
-    request: Request,
-    process: ProcessDep,
-    execution: Annotated[Execution, Depends(validated_inputs)],
-    prefer: Annotated[
-        str | None,
-        Header(description="'respond-async' to queue a job, 'respond-sync' to wait for it"),
-    ] = None,
-    idempotency_key: Annotated[str | None, Header(max_length=255)] = None,
-):
+async def execute(request: Request, process: ProcessDep):
+    # The body and the two headers are read here, not declared as a
+    # dependency and Header parameters: FastAPI's dependency solving was
+    # about a third of a synchronous predict's CPU. The headers are declared
+    # in the OpenAPI document through openapi_extra (EXECUTE_HEADERS) and
+    # checked as FastAPI checked them (MAX_IDEMPOTENCY_KEY).
     # The app's parts come from app.state rather than three more
-    # dependencies: FastAPI's dependency solving is a good part of a small
-    # request's CPU. Blocking work (a stored law read from the database, a
-    # submission's write, a synchronous wait) goes to the thread pool, once;
-    # predict with the paper's law is CPU only (~0.2 ms) and runs here: a
-    # thread hop would cost half of it.
+    # dependencies, for the same reason. Blocking work (a stored law read
+    # from the database, a submission's write, a synchronous wait) goes to
+    # the thread pool, once; predict with the paper's law is CPU only and
+    # runs here: a thread hop would cost a good part of it.
+    execution = await validated_inputs(request, process)
+    prefer = request.headers.get("prefer")
+    idempotency_key = request.headers.get("idempotency-key")
+    if idempotency_key is not None and len(idempotency_key) > MAX_IDEMPOTENCY_KEY:
+        raise problems.invalid_input(
+            [
+                {
+                    "loc": ("header", "idempotency-key"),
+                    "msg": f"String should have at most {MAX_IDEMPOTENCY_KEY} characters",
+                    "type": "string_too_long",
+                }
+            ]
+        )
     state = request.app.state
     settings, store, executor = state.settings, state.store, state.executor
     base_url = str(request.base_url)
@@ -366,8 +407,13 @@ async def execute(
         )
     sync = wants_sync(prefer) and not wants_async(prefer)  # both asked: async wins
     refusal = sync_refusal(process, execution, settings) if sync else None
-    record, created = await run_in_threadpool(
-        executor.submit, process.id, execution.inputs, idempotency_key=idempotency_key
+    record, created = await write_in_thread(
+        request,
+        executor.submit,
+        process.id,
+        execution.inputs,
+        idempotency_key=idempotency_key,
+        model=execution.model,
     )
     headers = {"Idempotent-Replayed": "true"} if not created else {}
     if sync and refusal is None:
@@ -387,10 +433,10 @@ async def execute(
     headers["Location"] = job_href(record.id)
     if wants_async(prefer):
         headers["Preference-Applied"] = "respond-async"
-    info = status_info(record)
+    info = status_document(record)
     if refusal is not None:
-        info.message = refusal
-    return json_response(info, 201, headers)
+        info["message"] = refusal
+    return json_bytes(info, 201, headers)
 
 
 def _reads_nothing(process: Process, inputs: dict[str, Any]) -> bool:
@@ -431,7 +477,7 @@ def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any
         outputs = execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
     except ValueError as exc:  # raised by the law for inputs it cannot evaluate
         raise problems.bad_inputs(str(exc)) from None
-    where = body.non_finite(outputs)
+    where = None if body.all_finite(outputs) else body.non_finite(outputs)
     if where is not None:  # JSON has no inf/NaN: the law cannot be evaluated there
         field = ".".join(str(part) for part in where)
         raise problems.bad_inputs(
