@@ -348,6 +348,91 @@ class _SQLiteReads:
         return int(conn.execute(sql, params).fetchone()[0])
 
 
+#: the columns of a job row as :meth:`JobStore.submit` inserts them
+_INSERT_FIELDS = [*_RECORD_FIELDS, "request_hash", "content_key"]
+_INSERT_SQL = f"INSERT INTO jobs ({', '.join(_INSERT_FIELDS)}) VALUES ({', '.join('?' * len(_INSERT_FIELDS))})"
+#: PRAGMA synchronous answers with a number
+_SYNCHRONOUS_NAMES = {0: "OFF", 1: "NORMAL", 2: "FULL", 3: "EXTRA"}
+
+
+class _SQLiteSubmits:
+    """:meth:`JobStore.submit` on a SQLite file, through one plain sqlite3 connection.
+
+    A submission is one INSERT (and with an Idempotency-Key one lookup)
+    in a BEGIN IMMEDIATE transaction. Through SQLAlchemy Core it cost about
+    1.1 ms of CPU, of which the commit and its fsync (synchronous=FULL) are
+    0.45: the rest was statement compilation, type processing and events.
+    Here the statement is prepared once (sqlite3's statement cache) and the
+    values are written in the formats SQLAlchemy's types write (JSON text from
+    ``json.dumps``, naive UTC stamps, see :func:`_stamp_param`), so that every
+    other reader and writer sees the same row (``tests/service/test_store_queue.py``
+    compares the two). The connection has the engine's pragmas, the
+    same ``synchronous`` level included (a 201 still means a durable row);
+    it is used under the store's write lock, by one thread at a time.
+    """
+
+    def __init__(self, path: str, synchronous: str, busy_timeout_ms: int = db.BUSY_TIMEOUT_MS):
+        self.path, self.synchronous, self.busy_timeout_ms = path, synchronous, busy_timeout_ms
+        self._conn: sqlite3.Connection | None = None
+
+    def connection(self) -> sqlite3.Connection:
+        if self._conn is None:
+            conn = sqlite3.connect(
+                self.path,
+                timeout=self.busy_timeout_ms / 1000,
+                isolation_level=None,  # transactions are begun below, explicitly
+                check_same_thread=False,  # any thread, under JobStore's write lock
+            )
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute(f"PRAGMA busy_timeout={int(self.busy_timeout_ms)}")
+            conn.execute("PRAGMA foreign_keys=ON")
+            conn.execute(f"PRAGMA synchronous={self.synchronous}")
+            self._conn = conn
+        return self._conn
+
+    def close(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def submit(
+        self, values: dict[str, Any], idempotency_key: str | None
+    ) -> tuple[JobRecord | None, str | None]:
+        """Insert the job of ``values`` unless ``idempotency_key`` names a job already:
+        then that job and its request hash, and nothing is inserted."""
+        conn = self.connection()
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            if idempotency_key is not None:
+                row = conn.execute(
+                    f"SELECT {_RECORD_COLUMNS}, request_hash FROM jobs WHERE idempotency_key = ?",
+                    (idempotency_key,),
+                ).fetchone()
+                if row is not None:
+                    conn.execute("ROLLBACK")
+                    return _row_record(row[:-1]), row[-1]
+            conn.execute(_INSERT_SQL, [_column_value(k, values[k]) for k in _INSERT_FIELDS])
+            conn.execute("COMMIT")
+        except BaseException:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            raise
+        return None, None
+
+
+#: the JSON columns of a job row: SQLAlchemy's JSON type stores None as the text 'null'
+_JSON_COLUMNS = frozenset({"inputs", "outputs"})
+
+
+def _column_value(name: str, value: Any) -> Any:
+    """A value of column ``name`` as SQLAlchemy's column types store it on SQLite."""
+    if name in _JSON_COLUMNS:
+        return json.dumps(value)  # as SQLAlchemy's JSON (json.dumps, default separators)
+    if isinstance(value, dt.datetime):
+        return _stamp_param(value)
+    return value
+
+
 def _where(
     status: str | None, processes: list[str] | None, parent_id: str | None, after: Cursor | None
 ) -> tuple[list[str], list[Any]]:
@@ -437,6 +522,10 @@ class JobStore:
         on_file = url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:")
         #: the fast read path (SQLite files); None: reads go through SQLAlchemy
         self._reads: _SQLiteReads | None = _SQLiteReads(str(url.database)) if on_file else None
+        #: the fast submission path (SQLite files); None: submissions go through SQLAlchemy
+        self._submits: _SQLiteSubmits | None = (
+            _SQLiteSubmits(str(url.database), self._synchronous_level()) if on_file else None
+        )
         self.lease_seconds = float(lease_seconds)
         self.max_attempts = int(max_attempts)
 
@@ -451,9 +540,18 @@ class JobStore:
             synchronous=settings.sqlite_synchronous,
         )
 
+    def _synchronous_level(self) -> str:
+        """The engine's ``PRAGMA synchronous`` (``make_engine`` set it, or whoever made
+        the engine given), for the store's own sqlite3 connections that write."""
+        with self.engine.connect() as conn:
+            level = conn.exec_driver_sql("PRAGMA synchronous").scalar()
+        return _SYNCHRONOUS_NAMES.get(int(level or 0), db.DEFAULT_SYNCHRONOUS)
+
     def close(self) -> None:
         if self._reads is not None:
             self._reads.close()
+        if self._submits is not None:
+            self._submits.close()
         self.engine.dispose()
 
     # ------------------------------------------------------------ sessions
@@ -502,10 +600,47 @@ class JobStore:
 
         # simulate jobs: reuse of finished runs
         content_key = key_of(process, inputs if model is None else model)
-        # SQLAlchemy Core, not the ORM: a submission is one INSERT, and the
-        # unit of work would cost twice the transaction itself.
+        now = utcnow()
+        values: dict[str, Any] = {
+            "id": str(uuid.uuid4()),
+            "process": process,
+            "status": ACCEPTED,
+            "inputs": inputs,
+            "outputs": None,
+            "message": "queued",
+            "progress": 0.0,
+            "parent_id": parent_id,
+            "idempotency_key": idempotency_key,
+            "request_hash": digest,
+            "attempts": 0,
+            "max_attempts": max_attempts or self.max_attempts,
+            "worker_id": None,
+            "lease_expires": None,
+            "created": now,
+            "started": None,
+            "finished": None,
+            "updated": now,
+            "content_key": content_key,
+        }
+        with self._write_lock:
+            if self._submits is not None:
+                existing, existing_hash = self._submits.submit(values, idempotency_key)
+            else:
+                existing, existing_hash = self._submit_core(values, idempotency_key)
+        if existing is not None:
+            if existing_hash != digest:
+                raise IdempotencyConflict(cast(str, idempotency_key), existing.id)
+            return existing, False
+        return JobRecord(**{k: values[k] for k in _RECORD_FIELDS}), True
+
+    def _submit_core(
+        self, values: dict[str, Any], idempotency_key: str | None
+    ) -> tuple[JobRecord | None, str | None]:
+        """:meth:`_SQLiteSubmits.submit` through SQLAlchemy Core (databases other than a
+        SQLite file). Core, not the ORM: the unit of work would cost twice the
+        transaction itself."""
         table = Job.__table__
-        with self._write_lock, self._writer.begin() as conn:
+        with self._writer.begin() as conn:
             if idempotency_key is not None:
                 existing = (
                     conn.execute(select(table).where(table.c.idempotency_key == idempotency_key))
@@ -513,33 +648,10 @@ class JobStore:
                     .first()
                 )
                 if existing is not None:
-                    if existing["request_hash"] != digest:
-                        raise IdempotencyConflict(idempotency_key, existing["id"])
-                    return JobRecord(**{k: existing[k] for k in _RECORD_FIELDS}), False
-            now = utcnow()
-            values: dict[str, Any] = {
-                "id": str(uuid.uuid4()),
-                "process": process,
-                "status": ACCEPTED,
-                "inputs": inputs,
-                "outputs": None,
-                "message": "queued",
-                "progress": 0.0,
-                "parent_id": parent_id,
-                "idempotency_key": idempotency_key,
-                "request_hash": digest,
-                "attempts": 0,
-                "max_attempts": max_attempts or self.max_attempts,
-                "worker_id": None,
-                "lease_expires": None,
-                "created": now,
-                "started": None,
-                "finished": None,
-                "updated": now,
-                "content_key": content_key,
-            }
+                    record = JobRecord(**{k: existing[k] for k in _RECORD_FIELDS})
+                    return record, existing["request_hash"]
             conn.execute(insert(Job), values)
-        return JobRecord(**{k: values[k] for k in _RECORD_FIELDS}), True
+        return None, None
 
     def _new_job(self, process, inputs, digest, key, parent_id, max_attempts) -> Job:
         from .reuse import key_of

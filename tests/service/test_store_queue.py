@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 import multiprocessing as mp
+import sqlite3
 import threading
 
 import pytest
@@ -64,9 +65,88 @@ def test_writes_begin_immediate(store):
         if statement.startswith("BEGIN"):
             seen.append(statement)
 
+    # submissions go through the store's own sqlite3 connection (_SQLiteSubmits)
+    store._submits.connection().set_trace_callback(
+        lambda sql: seen.append(sql) if sql.startswith("BEGIN") else None
+    )
     store.submit("simulate", {"N": 3})
+    store.claim("w1")  # a write through SQLAlchemy
     store.counts()  # a read through SQLAlchemy (lookups and lists use plain sqlite3 reads)
-    assert seen == ["BEGIN IMMEDIATE", "BEGIN DEFERRED"]
+    assert seen == ["BEGIN IMMEDIATE", "BEGIN IMMEDIATE", "BEGIN DEFERRED"]
+
+
+def _core_store(url):
+    """The store without its sqlite3 submission path (as on any other database)."""
+    store = JobStore(url, lease_seconds=5, max_attempts=3)
+    store._submits.close()
+    store._submits = None
+    return store
+
+
+def test_sqlite3_submissions_write_the_rows_sqlalchemy_writes(url, store):
+    from sqlalchemy import text
+
+    core = _core_store(url)
+    try:
+        scene = {"kind": "binary", "t_end": 0.05}  # a valid scene: a content key
+        fast, _ = store.submit("simulate", scene, idempotency_key="k-fast")
+        slow, _ = core.submit("simulate", scene, idempotency_key="k-slow")
+        odd = {"nested": {"a": [1, 2.5, None]}, "s": "é", "e": 1e-300}
+        odd_fast, _ = store.submit("predict", odd)
+        odd_slow, _ = core.submit("predict", odd)
+        parent, _ = store.submit("sweep", {"grid": {}})
+        child, _ = store.submit("simulate", {"N": 3}, parent_id=parent.id, max_attempts=5)
+    finally:
+        core.close()
+    with store.engine.connect() as conn:
+        rows = {
+            r.id: r._asdict()
+            for r in conn.execute(
+                text("SELECT * FROM jobs WHERE id IN (:a, :b)"), {"a": fast.id, "b": slow.id}
+            )
+        }
+        stamps = conn.execute(
+            text("SELECT created, updated FROM jobs WHERE id IN (:a, :b)"),
+            {"a": fast.id, "b": slow.id},
+        ).all()
+    a, b = rows[fast.id], rows[slow.id]
+    differ = {"id", "idempotency_key", "created", "updated"}
+    assert {k: v for k, v in a.items() if k not in differ} == {
+        k: v for k, v in b.items() if k not in differ
+    }
+    assert a["content_key"] is not None and a["inputs"] == b["inputs"]  # the same JSON text
+    with store.engine.connect() as conn:
+        texts = conn.execute(
+            text("SELECT inputs, outputs, content_key FROM jobs WHERE id IN (:a, :b)"),
+            {"a": odd_fast.id, "b": odd_slow.id},
+        ).all()
+    assert texts[0] == texts[1] and texts[0][1] == "null"
+    assert all(len(s) == len(stamps[0][0]) for row in stamps for s in row)  # the same format
+    # read back (sqlite3 and SQLAlchemy) as returned
+    assert store.get(fast.id) == fast and store.get(child.id) == child
+    assert child.parent_id == parent.id and child.max_attempts == 5
+    assert store.counts()["accepted"] == 6  # the job_counts triggers ran
+
+
+def test_sqlite3_submissions_keep_the_durability_level(tmp_path):
+    for level in ("FULL", "NORMAL"):
+        url = f"sqlite:///{tmp_path / level}.sqlite"
+        db.migrate(url)
+        store = JobStore(url, synchronous=level)
+        try:
+            conn = store._submits.connection()
+            number = conn.execute("PRAGMA synchronous").fetchone()[0]
+            assert {1: "NORMAL", 2: "FULL"}[number] == level
+        finally:
+            store.close()
+
+
+def test_a_failed_sqlite3_submission_leaves_nothing_and_the_store_usable(store):
+    with pytest.raises(sqlite3.IntegrityError):  # no such parent (foreign keys are on)
+        store.submit("simulate", {"N": 3}, parent_id="no-such-job")
+    assert not store._submits.connection().in_transaction
+    job, created = store.submit("simulate", {"N": 3})
+    assert created and store.list()[1] == 1
 
 
 # -------------------------------------------------------------- submission
