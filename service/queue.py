@@ -547,6 +547,12 @@ class JobStore:
             level = conn.exec_driver_sql("PRAGMA synchronous").scalar()
         return _SYNCHRONOUS_NAMES.get(int(level or 0), db.DEFAULT_SYNCHRONOUS)
 
+    @property
+    def reads_locally(self) -> bool:
+        """Lookups read a SQLite file on this machine (:class:`_SQLiteReads`): microseconds,
+        short enough for the API's event loop."""
+        return self._reads is not None
+
     def close(self) -> None:
         if self._reads is not None:
             self._reads.close()

@@ -4,8 +4,9 @@ A route states what it needs in its signature (``job: JobDep``) and gets it
 checked: an unknown process or job never reaches the route body, it is a
 404 problem raised here. Every dependency is ``async def``: FastAPI runs a
 plain ``def`` dependency in the thread pool, a hand-off and back that costs
-more CPU than most of them do. ``get_job`` sends its one database read to
-a thread itself, once (:func:`read_in_thread`).
+more CPU than most of them do. ``get_job`` reads a SQLite file on the event
+loop (a primary-key lookup, cheaper than any hop); another database's
+read goes to a thread, once (:func:`read_in_thread`).
 """
 
 from __future__ import annotations
@@ -102,7 +103,14 @@ async def get_process(
 async def get_job(
     job_id: Annotated[str, Path(description="job identifier")], request: Request
 ) -> JobRecord:
-    record = await read_in_thread(request, request.app.state.store.get, job_id)
+    store: JobStore = request.app.state.store
+    if store.reads_locally:
+        # One primary-key lookup of a SQLite file in WAL mode (readers do not wait
+        # for writers): about 20 us of CPU, less than the hop to a read thread
+        # and back (30-50 us, plus the GIL hand-offs at 50 connections).
+        record = store.get(job_id)
+    else:  # another database: a round trip that may wait
+        record = await read_in_thread(request, store.get, job_id)
     if record is None:
         raise problems.no_such_job(job_id)
     return record

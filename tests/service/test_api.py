@@ -665,3 +665,13 @@ def test_finished_simulation_serves_results_trajectory_and_plots(client, setting
         assert r.status_code == 200 and r.headers["content-type"] == "image/png"
         assert r.content.startswith(b"\x89PNG")
     assert sorted(os.listdir(Path(settings.data_dir) / "plots" / job)) == ["nf.png", "sizes.png"]
+
+
+def test_a_job_lookup_of_a_sqlite_file_reads_on_the_event_loop(client):
+    """GET /jobs/{id} on a SQLite file needs no read thread (deps.get_job reads inline);
+    a job list still pages on the read threads."""
+    job = submit(client)["jobID"]
+    client.app.state.read_threads.shutdown(wait=True)  # no thread would take a read now
+    r = client.get(f"/jobs/{job}")
+    assert r.status_code == 200 and r.json()["jobID"] == job
+    assert_problem(client.get("/jobs/no-such-job"), 404)
