@@ -188,6 +188,11 @@ def to_dimensionless(
     Returns a dict with St, Co, D, phi, rho_s, W and the scales L [m],
     U0 [m/s], T [s] (t = t_phys / T).
     """
+    numbers = (G, rho_f, mu, D_p, rho_p, A_H, c, g) + (() if W is None else (W,))
+    if all(type(x) is float for x in numbers):  # one prediction: see _to_dimensionless_floats
+        out = _to_dimensionless_floats(G, rho_f, mu, D_p, rho_p, A_H, c, W, g, c_to_phi)
+        if out is not None:
+            return out
     scales = flow_scales(G, rho_f, mu)
     L, U0 = np.asarray(scales["L"]), np.asarray(scales["U0"])
     D_p = _positive("D_p", D_p)
@@ -219,6 +224,53 @@ def to_dimensionless(
         "L": _out(L),
         "U0": _out(U0),
         "T": _out(L / U0),
+    }
+
+
+def _to_dimensionless_floats(G, rho_f, mu, D_p, rho_p, A_H, c, W, g, c_to_phi) -> dict | None:
+    """:func:`to_dimensionless` of plain floats, in plain floats.
+
+    A synchronous prediction converts one set of numbers: through numpy,
+    each of the dozen operations on a 0-d array costs a microsecond or more,
+    about 0.1 ms in all. The operations here are those of the array path in
+    the same order, each an IEEE-754 double operation rounded the same way
+    (``x * x`` for numpy's ``x**2``, which numpy computes as a square;
+    ``math.sqrt`` and numpy's sqrt are both correctly rounded), so the results
+    are bitwise the array path's (``tests/analysis/test_units.py`` compares
+    them). Returns None for anything the array path would refuse, or the
+    ``spacing`` mapping (a power through libm): the array path then raises its
+    error, or computes.
+    """
+    if c_to_phi != "volume":
+        return None
+    for x in (G, rho_f, mu, D_p, rho_p, A_H, c):
+        if not (math.isfinite(x) and x > 0):
+            return None
+    if W is not None and not (math.isfinite(W) and W >= 0):
+        return None
+    L = math.sqrt(mu / (rho_f * G))
+    U0 = G * L / 4.0
+    D = D_p / L
+    rho_s = rho_p / rho_f
+    St = U0 * rho_p * (D_p * D_p) / (18.0 * L * mu)
+    Co = A_H / (CO_FACTOR * D_p) / (rho_f * (U0 * U0) * (L * L))
+    if W is None:
+        W = (rho_p - rho_f) * g * (D_p * D_p) / (18.0 * mu) / U0
+        if W < 0:
+            return None
+    phi = c / rho_p
+    if phi >= 1:
+        return None
+    return {
+        "St": St,
+        "Co": Co,
+        "D": D,
+        "phi": phi,
+        "rho_s": rho_s,
+        "W": W,
+        "L": L,
+        "U0": U0,
+        "T": L / U0,
     }
 
 

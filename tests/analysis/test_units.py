@@ -115,3 +115,85 @@ def test_light_particles_need_an_explicit_w():
     with pytest.raises(ValueError, match="W"):
         units.to_dimensionless(**kw)
     assert units.to_dimensionless(**kw, W=0.0)["W"] == 0.0
+
+
+# -------------------------------------------- plain floats: bitwise the array path
+def _positive_floats(low: float, high: float):
+    from hypothesis import strategies as st
+
+    return st.floats(low, high, allow_nan=False, allow_infinity=False)
+
+
+def _physical_inputs():
+    from hypothesis import strategies as st
+
+    return st.fixed_dictionaries(
+        {
+            "G": _positive_floats(1e-3, 1e4),
+            "rho_f": _positive_floats(500.0, 2000.0),
+            "mu": _positive_floats(1e-5, 1e-1),
+            "D_p": _positive_floats(1e-8, 1e-3),
+            "rho_p": _positive_floats(2000.0, 8000.0),  # heavier than the fluid
+            "A_H": _positive_floats(1e-23, 1e-17),
+            "c": _positive_floats(1e-6, 100.0),
+        },
+        optional={"W": _positive_floats(0.0, 10.0), "g": _positive_floats(0.1, 30.0)},
+    )
+
+
+def _bits(d: dict) -> dict:
+    return {k: float(np.asarray(v).reshape(-1)[0]).hex() for k, v in d.items()}
+
+
+def test_plain_floats_give_the_array_paths_bits():
+    """to_dimensionless of floats takes _to_dimensionless_floats; its results must be
+    the bits of the numpy path (here through one-element arrays, which take it)."""
+    from hypothesis import given, settings
+
+    @settings(max_examples=400, deadline=None)
+    @given(_physical_inputs())
+    def check(inputs):
+        floats = units.to_dimensionless(**inputs)
+        fast = units._to_dimensionless_floats(
+            **{"W": None, "g": units.GRAVITY, "c_to_phi": "volume", **inputs}
+        )
+        assert fast == floats and all(type(v) is float for v in floats.values())
+        arrays = units.to_dimensionless(
+            **{k: np.array([v]) if k not in ("g",) else v for k, v in inputs.items()}
+        )
+        assert _bits(floats) == _bits(arrays)
+
+    check()
+    fast = units._to_dimensionless_floats(**TRAN, W=None, g=units.GRAVITY, c_to_phi="volume")
+    assert fast is not None and _bits(fast) == _bits(units.to_dimensionless(**TRAN))
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"G": 0.0},
+        {"G": -1.0},
+        {"mu": math.inf},
+        {"D_p": math.nan},
+        {"A_H": 0.0},
+        {"W": -0.1},
+        {"c": 5000.0},  # phi >= 1
+        {"rho_p": 900.0, "W": None},  # lighter than water: W < 0
+    ],
+)
+def test_plain_floats_refuse_what_the_array_path_refuses_with_its_message(change):
+    inputs = {**TRAN, **change}
+    assert units._to_dimensionless_floats(
+        **{**dict(W=None, g=units.GRAVITY, c_to_phi="volume"), **inputs}
+    ) is None  # fmt: skip
+    # the array path raises, with the message it always gave for these floats
+    with pytest.raises(ValueError, match=next(iter(change)) if "c" not in change else "phi >= 1"):
+        units.to_dimensionless(**inputs)
+
+
+def test_the_spacing_mapping_of_floats_takes_the_array_path():
+    d = units.to_dimensionless(**TRAN, c_to_phi="spacing")
+    assert units._to_dimensionless_floats(
+        **TRAN, W=None, g=units.GRAVITY, c_to_phi="spacing"
+    ) is None  # fmt: skip
+    assert d["phi"] == pytest.approx((math.pi / 6) ** (1 / 3) * (0.05 / 2650) ** (2 / 3))
