@@ -18,14 +18,14 @@ import logging
 import threading
 from contextlib import asynccontextmanager
 
-from fastapi import Depends, FastAPI
+from fastapi import FastAPI
 
 from . import __version__, db, problems, storage
 from .api import calibrations, jobs, landing, laws, openapi, processes, sweeps
 from .api.body_limit import BodySizeLimit
 from .api.deps import store_threads
 from .api.methods import HeadAndOptions
-from .auth import guard_writes
+from .auth import WriteGuard
 from .executors import make_executor
 from .queue import JobStore
 from .report import router as report_router
@@ -143,7 +143,6 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> Fa
         summary="Cohesive-sediment flocculation: simulations, sweeps, laws and predictions",
         description="OGC API - Processes (Part 1: Core) for the floclab engine. See docs/api.md.",
         lifespan=lifespan,
-        dependencies=[Depends(guard_writes)],
     )
     app.state.settings = settings
     app.state.run_jobs = run_jobs
@@ -154,6 +153,8 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> Fa
     app.state.read_threads = app.state.write_thread = None
 
     problems.install(app)
+    # innermost first: the token is checked after the body limit and before any route
+    app.add_middleware(WriteGuard, router_app=app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
     app.add_middleware(HeadAndOptions, router_app=app)
     for module in (landing, processes, jobs, sweeps, laws, calibrations):

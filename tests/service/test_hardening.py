@@ -478,3 +478,29 @@ def test_start_removes_dead_writers_temporaries_and_reports_on_health(tmp_path):
     assert report["tempFilesRemoved"] == [f"trajectories/{dead.name}"]
     assert report["orphanFilesRemoved"] == [f"trajectories/{orphan.name}"]
     assert report["rowsWithoutFiles"] == [] and report["ranAt"]
+
+
+def test_the_write_guard_keeps_the_precedence_of_a_dependency(tmp_path):
+    """auth.WriteGuard answers a write without the token only where a route would run:
+    404 and 405 stay the router's, an oversized body is still a 413 first, and
+    unknown processes are a 401 as when the guard was solved before get_process."""
+    settings = make_settings(tmp_path, api_token="s3cret", max_upload_bytes=1000)
+    with TestClient(create_app(settings)) as c:
+        assert assert_problem(c.post("/no/such/path", json={}), 404)
+        assert c.post("/jobs").status_code == 405  # /jobs has GET only
+        assert c.delete("/processes").status_code == 405
+        assert_problem(c.post("/processes/nope/execution", json={}), 401)
+        assert_problem(c.delete("/jobs/nope"), 401)
+        big = b"{" + b" " * 2000 + b"}"
+        r = c.post(
+            "/processes/simulate/execution",
+            content=big,
+            headers={"Content-Type": "application/json"},
+        )
+        assert_problem(r, 413)
+        body = assert_problem(c.post("/processes/predict/execution", json={}), 401)
+        assert body["instance"] == "/processes/predict/execution"
+        assert c.get("/jobs").status_code == 200 and c.head("/jobs").status_code == 200
+        assert c.options("/processes/predict/execution").status_code == 204
+        good = {"Authorization": "bearer  s3cret "}  # scheme case-insensitive, token stripped
+        assert_problem(c.delete("/jobs/nope", headers=good), 404)
