@@ -4,7 +4,10 @@ A route states what it needs in its signature (``job: JobDep``) and gets it
 checked: an unknown process or job never reaches the route body, it is a
 404 problem raised here. Every dependency is ``async def``: FastAPI runs a
 plain ``def`` dependency in the thread pool, a hand-off and back that costs
-more CPU than most of them do. ``get_job`` reads a SQLite file on the event
+more CPU than most of them do. The hottest routes (an execution, a job's
+status) take the path parameter themselves and call :func:`find_process`
+or :func:`find_job`: each level of dependencies FastAPI solves costs about
+0.1 ms of CPU a request, more than what it checks. ``get_job`` reads a SQLite file on the event
 loop (a primary-key lookup, cheaper than any hop); another database's
 read goes to a thread, once (:func:`read_in_thread`).
 """
@@ -89,9 +92,13 @@ ExecutorDep = Annotated[Executor, Depends(get_executor)]
 StoreDep = Annotated[JobStore, Depends(get_store)]
 
 
-async def get_process(
-    process_id: Annotated[str, Path(description="process identifier")],
-) -> Process:
+#: the path parameters of a process and of a job, as the routes declare them
+ProcessIdPath = Annotated[str, Path(description="process identifier")]
+JobIdPath = Annotated[str, Path(description="job identifier")]
+
+
+def find_process(process_id: str) -> Process:
+    """The available process ``process_id``, or the 404 problem."""
     process = PROCESSES.get(process_id)
     if process is None or not process.available:
         raise problems.no_such_process(
@@ -100,9 +107,12 @@ async def get_process(
     return process
 
 
-async def get_job(
-    job_id: Annotated[str, Path(description="job identifier")], request: Request
-) -> JobRecord:
+async def get_process(process_id: ProcessIdPath) -> Process:
+    return find_process(process_id)
+
+
+async def find_job(request: Request, job_id: str) -> JobRecord:
+    """The job ``job_id``, or the 404 problem."""
     store: JobStore = request.app.state.store
     if store.reads_locally:
         # One primary-key lookup of a SQLite file in WAL mode (readers do not wait
@@ -114,6 +124,10 @@ async def get_job(
     if record is None:
         raise problems.no_such_job(job_id)
     return record
+
+
+async def get_job(job_id: JobIdPath, request: Request) -> JobRecord:
+    return await find_job(request, job_id)
 
 
 ProcessDep = Annotated[Process, Depends(get_process)]

@@ -21,7 +21,16 @@ from ..queue import COMPILING_PREFIX, Cursor, JobRecord
 from ..settings import Settings
 from ..storage import delete_job_files, existing_trajectory_path, plots_dir
 from . import plots
-from .deps import ExecutorDep, JobDep, SettingsDep, StoreDep, WatcherDep, read_in_thread
+from .deps import (
+    ExecutorDep,
+    JobDep,
+    JobIdPath,
+    SettingsDep,
+    StoreDep,
+    WatcherDep,
+    find_job,
+    read_in_thread,
+)
 from .links import TRAJECTORY_PROCESSES, job_links
 from .models import JSON, JobList, JobStatus, StatusInfo
 from .outputs import results_document
@@ -181,7 +190,8 @@ async def list_jobs(
     summary="Status of a job (HTML for a browser: the report's page of the job)",
     responses={**NOT_FOUND, 200: {"content": html.HTML_RESPONSE}},
 )
-async def get_status(request: Request, job: JobDep):
+async def get_status(request: Request, job_id: JobIdPath):
+    job = await find_job(request, job_id)  # not a dependency: see deps.find_job
     if html.wants_html(request):  # a page of the report: it reads more, in the thread pool
         state = request.app.state
         return await run_in_threadpool(job_page, request, job, state.store, state.settings)

@@ -54,7 +54,7 @@ from pydantic_core import to_json
 from .. import html, problems
 from ..processes import PROCESSES, InputError, LimitError, Process, execute_inline
 from . import body
-from .deps import ProcessDep, write_in_thread
+from .deps import ProcessDep, ProcessIdPath, find_process, write_in_thread
 from .jobs import json_bytes, require_successful, status_document
 from .links import job_href, process_links
 from .models import (
@@ -269,7 +269,7 @@ def _preferences(prefer: str | None) -> set[str]:
 INLINE_CHECK_BYTES = 16_384
 
 
-async def validated_inputs(request: Request, process: ProcessDep) -> Execution:
+async def validated_inputs(request: Request, process: Process) -> Execution:
     """The checked inputs of the request (see :func:`checked_inputs`).
 
     A sweep (its limits expand every scene) or a large body is checked in the
@@ -365,7 +365,7 @@ EXECUTE_HEADERS: list[dict[str, Any]] = [
         },
     },
 )
-async def execute(request: Request, process: ProcessDep):
+async def execute(request: Request, process_id: ProcessIdPath):
     # The body and the two headers are read here, not declared as a
     # dependency and Header parameters: FastAPI's dependency solving was
     # about a third of a synchronous predict's CPU. The headers are declared
@@ -376,6 +376,8 @@ async def execute(request: Request, process: ProcessDep):
     # from the database, a submission's write, a synchronous wait) goes to
     # the thread pool, once; predict with the paper's law is CPU only and
     # runs here: a thread hop would cost a good part of it.
+    # the process from the path here, not through a dependency (deps.find_process)
+    process = find_process(process_id)
     execution = await validated_inputs(request, process)
     prefer = request.headers.get("prefer")
     idempotency_key = request.headers.get("idempotency-key")
