@@ -247,6 +247,9 @@ class _SQLiteReads:
     ISO stamps).
     """
 
+    #: lock wait of :meth:`get_nowait` (the event loop's lookups must not stall)
+    NOWAIT_TIMEOUT_S = 0.05
+
     def __init__(self, path: str, busy_timeout_ms: int = db.BUSY_TIMEOUT_MS):
         self.path = path
         self.busy_timeout_ms = busy_timeout_ms
@@ -255,18 +258,21 @@ class _SQLiteReads:
         self._lock = threading.Lock()
         self._trace: Callable[[str], None] | None = None
 
-    def connection(self) -> sqlite3.Connection:
-        conn = getattr(self._local, "conn", None)
+    def connection(self, nowait: bool = False) -> sqlite3.Connection:
+        """This thread's read-only connection; ``nowait``: its second one, which
+        waits at most NOWAIT_TIMEOUT_S for a lock instead of the busy timeout."""
+        attr = "nowait" if nowait else "conn"
+        conn = getattr(self._local, attr, None)
         if conn is None:
             conn = sqlite3.connect(
                 self.path,
-                timeout=self.busy_timeout_ms / 1000,
+                timeout=self.NOWAIT_TIMEOUT_S if nowait else self.busy_timeout_ms / 1000,
                 isolation_level=None,
                 check_same_thread=False,
             )
             conn.execute("PRAGMA query_only = ON")
             conn.set_trace_callback(self._trace)
-            self._local.conn = conn
+            setattr(self._local, attr, conn)
             with self._lock:
                 self._all.append(conn)
         return conn
@@ -285,9 +291,9 @@ class _SQLiteReads:
             self._all.clear()
         self._local = threading.local()
 
-    def get(self, job_id: str) -> JobRecord | None:
+    def get(self, job_id: str, nowait: bool = False) -> JobRecord | None:
         row = (
-            self.connection()
+            self.connection(nowait)
             .execute(f"SELECT {_RECORD_COLUMNS} FROM jobs WHERE id = ?", (job_id,))
             .fetchone()
         )
@@ -682,6 +688,16 @@ class JobStore:
         )
 
     # -------------------------------------------------------------- reads
+    def get_nowait(self, job_id: str) -> JobRecord | None:
+        """get() for the event loop (SQLite file reads only, see reads_locally):
+        a WAL reader never waits for writers, but it can wait for a lock while
+        the WAL is recovered; this lookup gives up after 50 ms with
+        sqlite3.OperationalError ("database is locked") instead of stalling
+        the loop for the busy timeout, and the caller waits in a thread."""
+        if self._reads is None:
+            raise RuntimeError("get_nowait needs local SQLite reads (reads_locally)")
+        return self._reads.get(job_id, nowait=True)
+
     def get(self, job_id: str) -> JobRecord | None:
         """The job, or None when there is no such job."""
         if self._reads is not None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import sqlite3
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Annotated, Any, TypeVar
@@ -114,11 +115,16 @@ async def get_process(process_id: ProcessIdPath) -> Process:
 async def find_job(request: Request, job_id: str) -> JobRecord:
     """The job ``job_id``, or the 404 problem."""
     store: JobStore = request.app.state.store
+    record: JobRecord | None
     if store.reads_locally:
         # One primary-key lookup of a SQLite file in WAL mode (readers do not wait
         # for writers): about 20 us of CPU, less than the hop to a read thread
-        # and back (30-50 us, plus the GIL hand-offs at 50 connections).
-        record = store.get(job_id)
+        # and back (30-50 us, plus the GIL hand-offs at 50 connections). If the
+        # file is locked (WAL recovery) it gives up at once and waits in a thread.
+        try:
+            record = store.get_nowait(job_id)
+        except sqlite3.OperationalError:
+            record = await read_in_thread(request, store.get, job_id)
     else:  # another database: a round trip that may wait
         record = await read_in_thread(request, store.get, job_id)
     if record is None:

@@ -675,3 +675,33 @@ def test_a_job_lookup_of_a_sqlite_file_reads_on_the_event_loop(client):
     r = client.get(f"/jobs/{job}")
     assert r.status_code == 200 and r.json()["jobID"] == job
     assert_problem(client.get("/jobs/no-such-job"), 404)
+
+
+def test_a_job_lookup_on_the_event_loop_that_finds_the_file_locked_waits_in_a_thread(
+    client, monkeypatch
+):
+    """The inline lookup (JobStore.get_nowait: a connection that waits 50 ms for
+    a lock, not the 30 s busy timeout) must not stall the event loop on a
+    locked file: when it gives up, GET /jobs/{id} waits in a read thread."""
+    import sqlite3
+
+    job = submit(client)["jobID"]
+    store = client.app.state.store
+    assert store.get_nowait(job).id == job
+    assert store._reads.NOWAIT_TIMEOUT_S * 1000 < store._reads.busy_timeout_ms / 100
+    threaded = []
+    real_get = store.get
+
+    def locked(job_id):
+        raise sqlite3.OperationalError("database is locked")
+
+    def get_in_thread(job_id):
+        threaded.append(job_id)
+        return real_get(job_id)
+
+    monkeypatch.setattr(store, "get_nowait", locked)
+    monkeypatch.setattr(store, "get", get_in_thread)
+    r = client.get(f"/jobs/{job}")
+    assert r.status_code == 200 and r.json()["jobID"] == job
+    assert threaded == [job]
+    assert_problem(client.get("/jobs/no-such-job"), 404)
