@@ -49,6 +49,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .scene import SUBSTEPS, TC_OVER_D, tc_ceiling
+
 #: the paper case (Zhao et al. 2020) and corners of Table 1; N = 50 unless given
 PAPER = dict(N=50, D=0.1, St=0.1, Co=5e-4, rho_s=1.0, W=0.0)
 CASES: dict[str, dict[str, Any]] = {
@@ -69,7 +71,7 @@ REFERENCE = (0.02, 20)
 FINER = (0.01, 20)
 #: the default at the N = 50 corners (engine/scene.py default_numerics caps T_c
 #: at tc_ceiling(D) D: 0.075 D at D = 0.1); default_setting(case) is each case's
-DEFAULT = (0.075, 6)
+DEFAULT = (TC_OVER_D, SUBSTEPS)
 OLD_DEFAULT = (0.04, 10)
 MAIN_GRID = sorted(set(TC_SWEEP + SUBSTEP_SWEEP + [REFERENCE, DEFAULT]))
 
@@ -81,8 +83,6 @@ T_END = 200.0
 def default_setting(case: str) -> tuple[float, int]:
     """(T_c / D, substeps) of the engine's default rule at a case's D (the
     cases' cohesion is weak enough that the overlap rule does not bind)."""
-    from .scene import SUBSTEPS, tc_ceiling
-
     return round(tc_ceiling(CASES[case]["D"]), 6), SUBSTEPS
 
 

@@ -25,10 +25,10 @@ import hmac
 
 from fastapi.security.utils import get_authorization_scheme_param
 from starlette.requests import Request
-from starlette.routing import Match
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from . import problems
+from .api.methods import routed
 from .problems import UNAUTHORIZED, Problem
 
 WRITE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
@@ -52,10 +52,9 @@ def bearer_token(authorization: str | None) -> str:
     return credentials
 
 
-def refusal(token: str | None, method: str, authorization: str | None) -> Problem | None:
-    """The 401 problem for a write without the configured token, else None."""
-    if not token or method not in WRITE_METHODS:
-        return None
+def refusal(token: str, authorization: str | None) -> Problem | None:
+    """The 401 problem for a write whose Authorization header does not carry the
+    configured token, else None."""
     given = bearer_token(authorization)
     if hmac.compare_digest(given.encode(), token.encode()):
         return None
@@ -85,13 +84,10 @@ class WriteGuard:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] == "http" and scope["method"] in WRITE_METHODS:
             token = self.router_app.state.settings.api_token
-            if token and self._routed(scope):
+            if token and routed(self.router_app, scope):
                 request = Request(scope)
-                problem = refusal(token, scope["method"], request.headers.get("authorization"))
+                problem = refusal(token, request.headers.get("authorization"))
                 if problem is not None:
                     await problems.response(problem, request.url.path)(scope, receive, send)
                     return
         await self.app(scope, receive, send)
-
-    def _routed(self, scope: Scope) -> bool:
-        return any(route.matches(scope)[0] is Match.FULL for route in self.router_app.routes)

@@ -228,6 +228,17 @@ def _is_sqlite(url) -> bool:
     return make_url(str(url)).get_backend_name() == "sqlite"
 
 
+def set_pragmas(dbapi_connection, busy_timeout_ms: int, synchronous: str) -> None:
+    """The pragmas of every floclab connection that writes a SQLite file: WAL,
+    the busy timeout, foreign keys, ``synchronous`` (the durability level)."""
+    cursor = dbapi_connection.cursor()
+    cursor.execute("PRAGMA journal_mode=WAL")
+    cursor.execute(f"PRAGMA busy_timeout={int(busy_timeout_ms)}")
+    cursor.execute("PRAGMA foreign_keys=ON")
+    cursor.execute(f"PRAGMA synchronous={synchronous}")
+    cursor.close()
+
+
 def make_engine(
     url: str, *, busy_timeout_ms: int = BUSY_TIMEOUT_MS, synchronous: str = DEFAULT_SYNCHRONOUS
 ) -> Engine:
@@ -253,12 +264,7 @@ def make_engine(
     def _on_connect(dbapi_connection, connection_record):
         # Hand transaction control to SQLAlchemy's "begin" event below.
         dbapi_connection.isolation_level = None
-        cursor = dbapi_connection.cursor()
-        cursor.execute("PRAGMA journal_mode=WAL")
-        cursor.execute(f"PRAGMA busy_timeout={int(busy_timeout_ms)}")
-        cursor.execute("PRAGMA foreign_keys=ON")
-        cursor.execute(f"PRAGMA synchronous={level}")
-        cursor.close()
+        set_pragmas(dbapi_connection, busy_timeout_ms, level)
 
     @event.listens_for(engine, "begin")
     def _on_begin(conn):

@@ -389,10 +389,7 @@ class _SQLiteSubmits:
                 isolation_level=None,  # transactions are begun below, explicitly
                 check_same_thread=False,  # any thread, under JobStore's write lock
             )
-            conn.execute("PRAGMA journal_mode=WAL")
-            conn.execute(f"PRAGMA busy_timeout={int(self.busy_timeout_ms)}")
-            conn.execute("PRAGMA foreign_keys=ON")
-            conn.execute(f"PRAGMA synchronous={self.synchronous}")
+            db.set_pragmas(conn, self.busy_timeout_ms, self.synchronous)  # the engine's
             self._conn = conn
         return self._conn
 

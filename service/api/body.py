@@ -104,7 +104,16 @@ def parse_json(raw: bytes) -> Any:
 
 
 def non_finite(value: Any) -> tuple[str | int, ...] | None:
-    """The path of the first float in ``value`` that is inf or NaN, else None."""
+    """The path of the first float in the JSON-like ``value`` that is inf or NaN, else None.
+
+    Serialized first by pydantic-core (in Rust), which writes a non-finite
+    float as the token ``NaN``, ``Infinity`` or ``-Infinity``: when none of
+    those words appears there is none to find (a predict result: 40 us
+    against 230 us for the walk); otherwise (perhaps only in a string) the
+    walk finds the path."""
+    raw = to_json(value, inf_nan_mode="constants")
+    if b"NaN" not in raw and b"Infinity" not in raw:
+        return None
     stack: list[tuple[Any, tuple[str | int, ...]]] = [(value, ())]
     while stack:
         item, where = stack.pop()
@@ -115,20 +124,6 @@ def non_finite(value: Any) -> tuple[str | int, ...] | None:
         elif isinstance(item, list | tuple):
             stack.extend((v, (*where, i)) for i, v in reversed(list(enumerate(item))))
     return None
-
-
-def all_finite(value: Any) -> bool:
-    """True when no float in the JSON-safe ``value`` is inf or NaN.
-
-    The same answer as ``non_finite(value) is None`` at a fraction of the
-    cost for a large document (a predict result: 40 us against 230 us):
-    pydantic-core serializes in Rust and writes a non-finite float as the
-    token ``NaN``, ``Infinity`` or ``-Infinity``. Only when one of those
-    words appears (in a string, perhaps) does the walk look closer."""
-    raw = to_json(value, inf_nan_mode="constants")
-    if b"NaN" not in raw and b"Infinity" not in raw:
-        return True
-    return non_finite(value) is None
 
 
 def check_finite(value: Any) -> None:

@@ -165,15 +165,17 @@ async def list_jobs(
         offset=offset,
         after=after,
     )
+
     # a JobList as a dict (see status_document), links as Link serializes them
-    links = [{"href": _relative(request, cursor=cursor, offset=offset or None), "rel": "self"}]
+    def link(href: str, rel: str) -> dict[str, str]:
+        return {"href": href, "rel": rel, "type": JSON}
+
+    links = [link(_relative(request, cursor=cursor, offset=offset or None), "self")]
     if page.next is not None:
-        links.append({"href": _relative(request, cursor=page.next.encode()), "rel": "next"})
+        links.append(link(_relative(request, cursor=page.next.encode()), "next"))
     if offset > 0:
         previous = max(0, offset - limit) or None
-        links.append({"href": _relative(request, cursor=cursor, offset=previous), "rel": "prev"})
-    for link in links:
-        link["type"] = JSON
+        links.append(link(_relative(request, cursor=cursor, offset=previous), "prev"))
     return json_bytes(
         {
             "jobs": [status_document(r) for r in page.jobs],

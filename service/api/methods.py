@@ -26,15 +26,16 @@ from .. import problems
 CANDIDATES = ("GET", "POST", "PUT", "PATCH", "DELETE")
 
 
+def routed(app, scope: Scope) -> bool:
+    """Whether some route of ``app`` would run the request of ``scope`` (its path
+    and method): a route (or an included router) matches FULL only for a method
+    it has."""
+    return any(route.matches(scope)[0] is Match.FULL for route in app.routes)
+
+
 def allowed_methods(app, scope: Scope) -> set[str]:
-    """Methods some route of ``app`` answers at ``scope['path']``: a route (or an
-    included router) matches FULL only for a method it has."""
-    methods = {
-        method
-        for method in CANDIDATES
-        for route in app.routes
-        if route.matches({**scope, "method": method})[0] is Match.FULL
-    }
+    """Methods some route of ``app`` answers at ``scope['path']``."""
+    methods = {method for method in CANDIDATES if routed(app, {**scope, "method": method})}
     if "GET" in methods:
         methods.add("HEAD")
     return methods

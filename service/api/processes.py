@@ -479,7 +479,7 @@ def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any
         outputs = execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
     except ValueError as exc:  # raised by the law for inputs it cannot evaluate
         raise problems.bad_inputs(str(exc)) from None
-    where = None if body.all_finite(outputs) else body.non_finite(outputs)
+    where = body.non_finite(outputs)
     if where is not None:  # JSON has no inf/NaN: the law cannot be evaluated there
         field = ".".join(str(part) for part in where)
         raise problems.bad_inputs(
