@@ -62,20 +62,40 @@ def wrap_positions(x, Lx, Ly):
 
 
 @njit(inline="always", cache=True)
-def _try_add(i, j, x, Lx, Ly, rc2, count, nbr, shift, capacity):
-    dx = x[j, 0] - x[i, 0]
-    dy = x[j, 1] - x[i, 1]
-    sx = -Lx * math.floor(dx / Lx + 0.5)
-    sy = -Ly * math.floor(dy / Ly + 0.5)
+def _image(d, L, half_L):
+    """Shift s of the minimum image of a coordinate difference d in (-L, L)
+    (both positions wrapped): d + s lies in [-L/2, L/2).
+
+    A comparison, not -L floor(d/L + 1/2): the same shift for every pair
+    within the list cutoff (< L/2; the two can differ only for a pair at
+    half the box, which is never listed). The zero shift is -0.0, the value
+    the floor formula gave, so lists stay bitwise those of engine 0.2.0.
+    """
+    if d >= half_L:
+        return -L
+    if d < -half_L:
+        return L
+    return -0.0
+
+
+@njit(inline="always", cache=True)
+def _listed(dx, dy, Lx, Ly, rc2):
+    """(listed, sx, sy): whether a pair with coordinate differences dx, dy
+    (wrapped positions) is within the list cutoff, and its image shift.
+
+    Scalars in, scalars out, on purpose: an inlined numba function that takes
+    arrays increfs and decrefs each of them at every call (atomic operations
+    numba does not prune), which made the O(N^2) build at N = 50 cost 34 us,
+    a quarter of all the work of a run; with scalars it costs 4 us.
+    """
+    sx = _image(dx, Lx, 0.5 * Lx)
     dx += sx
+    dx2 = dx * dx
+    if dx2 >= rc2:  # then dx^2 + dy^2 >= rc2 too: the y half is not needed
+        return False, sx, 0.0
+    sy = _image(dy, Ly, 0.5 * Ly)
     dy += sy
-    if dx * dx + dy * dy < rc2:
-        if count < capacity:
-            nbr[count] = j
-            shift[count, 0] = sx
-            shift[count, 1] = sy
-        count += 1
-    return count
+    return dx2 + dy * dy < rc2, sx, sy
 
 
 @njit(cache=True)
@@ -94,8 +114,16 @@ def build_verlet(x, Lx, Ly, rc, start, nbr, shift):
     if ncx < 3 or ncy < 3 or n < MIN_PARTICLES_FOR_CELLS:
         for i in range(n):
             start[i] = count
+            xi = x[i, 0]
+            yi = x[i, 1]
             for j in range(i + 1, n):
-                count = _try_add(i, j, x, Lx, Ly, rc2, count, nbr, shift, capacity)
+                listed, sx, sy = _listed(x[j, 0] - xi, x[j, 1] - yi, Lx, Ly, rc2)
+                if listed:
+                    if count < capacity:
+                        nbr[count] = j
+                        shift[count, 0] = sx
+                        shift[count, 1] = sy
+                    count += 1
         start[n] = count
         return count
     # cell list: head[c] is the first particle of cell c, nxt[i] the next one
@@ -111,6 +139,8 @@ def build_verlet(x, Lx, Ly, rc, start, nbr, shift):
         head[c] = i
     for i in range(n):
         start[i] = count
+        xi = x[i, 0]
+        yi = x[i, 1]
         c = cell_of[i]
         cx = c % ncx
         cy = c // ncx
@@ -120,7 +150,13 @@ def build_verlet(x, Lx, Ly, rc, start, nbr, shift):
                 j = head[cc]
                 while j >= 0:
                     if j > i:
-                        count = _try_add(i, j, x, Lx, Ly, rc2, count, nbr, shift, capacity)
+                        listed, sx, sy = _listed(x[j, 0] - xi, x[j, 1] - yi, Lx, Ly, rc2)
+                        if listed:
+                            if count < capacity:
+                                nbr[count] = j
+                                shift[count, 0] = sx
+                                shift[count, 1] = sy
+                            count += 1
                     j = nxt[j]
     start[len(start) - 1] = count
     return count

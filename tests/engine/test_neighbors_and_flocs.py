@@ -42,6 +42,35 @@ def test_verlet_list_equals_brute_force(n, box):
     assert nl.n_pairs == len(got)
 
 
+def test_all_pairs_build_matches_the_floor_formula_bitwise():
+    """The all-pairs build (N < 64) lists the pairs in the order i, then j
+    ascending, with the shifts of the minimum-image formula
+    -L floor(d/L + 1/2) to the bit (zero shifts are -0.0): the comparison the
+    build uses instead must not change a trajectory of engine 0.2.0."""
+    rng = np.random.default_rng(3)
+    L = np.array([2.0, 1.5])
+    n = 60
+    x = rng.random((n, 2)) * L
+    x[:20] = rng.random((20, 2)) * 0.05
+    x[:10] = L - x[:10]  # pairs across both edges
+    rc = 0.3
+    want_nbr, want_shift = [], []
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = x[j] - x[i]
+            s = -L * np.floor(d / L + 0.5)
+            if ((d + s) ** 2).sum() < rc * rc:
+                want_nbr.append(j)
+                want_shift.append(s)
+    nl = VerletList(n)
+    nl.rebuild(x.copy(), *L, rc)
+    assert nl.n_pairs == len(want_nbr) > 50
+    assert list(nl.nbr[: nl.n_pairs]) == want_nbr
+    got = nl.shift[: nl.n_pairs]
+    assert got.tobytes() == np.array(want_shift).tobytes()  # -0.0 included
+    assert (got != 0).any()
+
+
 def test_floc_labels_hand_made():
     D = 0.1
     bond = D + D / 40  # gap below lambda/2 = D/40 bonds
