@@ -102,12 +102,15 @@ def tc_ceiling(D: float) -> float:
 
     0.075 at D >= 0.1, falling linearly to 0.05 at D = 0.04 and constant
     below. Why: at the dense corner of Table 1 (D = 0.04, phi = 0.09, 430
-    particles) N_f,min rises steadily with T_c (+5.3 flocs per unit of
-    T_c / D) and sits 1.8 standard errors above the reference at 0.075 D;
-    at 0.05 D the bias is below its standard error (docs/numerics.md). The
-    study measured D = 0.1 and D = 0.04 only: in between the ceiling is
-    interpolated, and below 0.04 (outside Table 1) it is not lowered further,
-    an extrapolation the study does not cover.
+    particles) N_f,min rises steadily with T_c (+2.4 flocs per unit of
+    T_c / D over the corner's 70 runs) and sits 1.9 standard errors above
+    the reference at 0.075 D; at 0.05 D it is 1.4 standard errors above
+    (+0.30 +- 0.21), at 0.04 D 0.8: 0.05 halves the bias of 0.075 for 1.28
+    times the campaign's cost, and the study cannot tell 0.05 from 0.04
+    (docs/numerics.md, where "bias below the standard error" is stated as not
+    demonstrated at this corner). The study measured D = 0.1 and D = 0.04
+    only: in between the ceiling is interpolated, and below 0.04 (outside
+    Table 1) it is not lowered further, an extrapolation it does not cover.
     """
     if D >= TC_FULL_D:
         return TC_OVER_D
