@@ -49,6 +49,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from .campaign import CAMPAIGN_SEEDS
 from .scene import SUBSTEPS, TC_OVER_D, tc_ceiling
 
 #: the paper case (Zhao et al. 2020) and corners of Table 1; N = 50 unless given
@@ -263,6 +264,7 @@ def aggregate(records: list[dict], t_end: float = T_END) -> dict:
             vals = [r[obs] for r in ok if r[obs] is not None]
             g[obs] = _mean_se(vals)
             g[obs + "_n"] = len(vals)
+            g[obs + "_by_seed"] = {r["seed"]: r[obs] for r in ok if r[obs] is not None}
         if ok:
             g["cpu_seconds"] = statistics.median(r["cpu_seconds"] for r in ok)
             g["wall_seconds"] = statistics.median(r["wall_seconds"] for r in ok)
@@ -276,23 +278,51 @@ def aggregate(records: list[dict], t_end: float = T_END) -> dict:
 def compare(agg: dict, reference: tuple[float, int] = REFERENCE) -> dict:
     """Bias of every setting against the reference of its case, per observable.
 
-    For each observable: (delta, sigma) with delta = mean - reference mean and
-    sigma = sqrt(se^2 + se_ref^2), or None when either side is missing (t_char
-    undefined in some runs counts as missing unless undefined in all).
+    Both sides over the seeds they share (the same initial placements): a
+    setting run on seeds 0-4 is compared with the reference's seeds 0-4 even
+    where the reference ran more. The placement's mark on the observables
+    outlasts the chaos of a run (at the paper case seeds 0-4 sit 0.3 flocs
+    of N_f,min below seeds 0-14 at every setting), so set against a
+    reference over other seeds a setting would show that offset as a bias.
+    For each observable: (delta, sigma, se_ref, ref_mean, seeds) with delta =
+    mean - reference mean and sigma = sqrt(se^2 + se_ref^2) over those seeds,
+    or None when they share none (t_char undefined in a run leaves it out).
     """
     out = {}
     for (case, a, s), g in agg.items():
         ref = agg.get((case, *reference))
         cmp_: dict[str, Any] = {}
         for obs in OBSERVABLES:
-            m, se = g[obs]
-            if ref is None or m is None or ref[obs][0] is None:
+            mine = g[obs + "_by_seed"]
+            theirs = ref[obs + "_by_seed"] if ref is not None else {}
+            common = sorted(set(mine) & set(theirs))
+            if not common:
                 cmp_[obs] = None
                 continue
-            se_ref = ref[obs][1] or 0.0
-            cmp_[obs] = (m - ref[obs][0], math.hypot(se or 0.0, se_ref), se_ref)
+            m, se = _mean_se([mine[k] for k in common])
+            m_ref, se_ref = _mean_se([theirs[k] for k in common])
+            assert m is not None and m_ref is not None
+            se_ref = se_ref or 0.0
+            cmp_[obs] = (m - m_ref, math.hypot(se or 0.0, se_ref), se_ref, m_ref, len(common))
         out[(case, a, s)] = cmp_
     return out
+
+
+def common_seeds(records: list[dict]) -> list[dict]:
+    """The records of the seeds that every setting of a case ran.
+
+    The grid runs seeds 0-4; the default and the reference may have more at
+    some cases. Tables across settings, trend fits and the plot use the
+    shared seeds only, so that each setting stands on the same placements.
+    """
+    seeds: dict[tuple, set] = defaultdict(set)
+    for r in records:
+        seeds[(r["case"], r["tc_over_d"], r["substeps"], r.get("t_end", T_END))].add(r["seed"])
+    shared: dict[tuple, set] = {}
+    for (case, _, _, t_end), ss in seeds.items():
+        key = (case, t_end)
+        shared[key] = ss if key not in shared else shared[key] & ss
+    return [r for r in records if r["seed"] in shared[(r["case"], r.get("t_end", T_END))]]
 
 
 def accepted(g: dict, c: dict, ref: dict | None, z: float = 1.0) -> bool:
@@ -306,7 +336,7 @@ def accepted(g: dict, c: dict, ref: dict | None, z: float = 1.0) -> bool:
             if (g[obs + "_n"] == 0) != (ref[obs + "_n"] == 0):
                 return False
             continue
-        delta, sigma, _ = c[obs]
+        delta, sigma = c[obs][:2]
         if abs(delta) > z * sigma:
             return False
     return True
@@ -370,16 +400,21 @@ def _seed_se(agg: dict, case: str, obs: str) -> float | None:
     return statistics.median(ses) if ses else None
 
 
-def format_trends(records: list[dict], candidates: Sequence[tuple[float, float]], t_end=T_END):
+def format_trends(
+    records: list[dict], candidates: Sequence[tuple[float, float] | None], t_end=T_END
+):
     """The fitted trends per case and observable, and the bias of each
-    candidate setting against the converged limit in units of the seed SE."""
-    agg = aggregate(records, t_end)
+    candidate setting (None: each case's default) against the converged
+    limit in units of the seed SE (over the seeds every setting ran,
+    :func:`common_seeds`)."""
+    agg = aggregate(common_seeds(records), t_end)
     lines = [
         "trend fits O = O0 + alpha T_c/D + beta/substeps (weighted, all stable settings); "
         "bias of candidates (T_c/D/substeps) against the converged limit, "
         "as bias +- its error / seed-to-seed SE",
         f"{'case':20s} {'obs':8s} {'O0':>9s} {'alpha':>10s} {'beta':>10s} {'chi2/dof':>8s} "
-        f"{'seed SE':>8s} " + " ".join(f"{f'{a:g}/{s:g}':>18s}" for a, s in candidates),
+        f"{'seed SE':>8s} "
+        + " ".join(f"{'default' if c is None else f'{c[0]:g}/{c[1]:g}':>18s}" for c in candidates),
     ]
     for case in CASES:
         for obs in OBSERVABLES:
@@ -389,7 +424,8 @@ def format_trends(records: list[dict], candidates: Sequence[tuple[float, float]]
                 continue
             c = fit["coef"]
             cells = []
-            for a, sub in candidates:
+            for cand in candidates:
+                a, sub = default_setting(case) if cand is None else cand
                 bias, err = trend_bias(fit, a, sub)
                 cells.append(
                     f"{bias / se:+6.2f}+-{err / se:4.2f}" + ("  " if abs(bias) < se else " !")
@@ -403,7 +439,7 @@ def format_trends(records: list[dict], candidates: Sequence[tuple[float, float]]
 
 # ------------------------------------------------------------------ output
 def format_table(records: list[dict], t_end: float = T_END) -> str:
-    agg = aggregate(records, t_end)
+    agg = aggregate(common_seeds(records), t_end)
     cmp_ = compare(agg)
     lines = [
         f"work-precision study, t_end={t_end:g}; reference T_c/D={REFERENCE[0]}, "
@@ -455,8 +491,10 @@ def format_setting(
     records: list[dict], setting: tuple[float, int] | None, t_end: float = T_END
 ) -> str:
     """One setting at every case (None: each case's default, default_setting):
-    the reference's mean +- se, the setting's bias d +- combined se
-    (z = d / se), its cost against the reference's, peak overlap."""
+    the reference's mean +- se and the setting's bias d +- combined se
+    (z = d / se), both over the seeds the two share (:func:`compare`; their
+    number in the last column), its cost against the reference's, peak
+    overlap."""
     agg = aggregate(records, t_end)
     cmp_ = compare(agg)
     title = (
@@ -469,9 +507,10 @@ def format_setting(
     lines = [
         f"{title}, against the reference "
         f"T_c/D = {REFERENCE[0]:g}, {REFERENCE[1]} steps (t_end = {t_end:g}): "
-        "reference mean +- se; d = bias +- combined se [z = d/se]",
+        "reference mean +- se; d = bias +- combined se [z = d/se | r = d/se5, se5 the "
+        f"standard error of a {CAMPAIGN_SEEDS}-seed mean]; both over the seeds the two share",
         f"{'case':18s} {'N_f,min ref':>12s} {'d':>16s} {'b ref':>16s} {'d':>22s} "
-        f"{'t_char ref':>11s} {'d':>16s} {'cpu s':>6s} {'ref':>6s} {'ovl/D':>6s}",
+        f"{'t_char ref':>11s} {'d':>16s} {'cpu s':>6s} {'ref':>6s} {'ovl/D':>6s} seeds",
     ]
     for case in CASES:
         a, sub = default_setting(case) if setting is None else setting
@@ -482,19 +521,24 @@ def format_setting(
             lines.append(f"{case:18s} {g['status']}: {g['errors'][0]}")
             continue
         cells = []
+        n_seeds = 0
         for obs, f in (("n_f_min", "{:.2f}"), ("b", "{:.4f}"), ("t_char", "{:.1f}")):
-            m, se = ref[obs]
             d = cmp_[(case, a, sub)][obs]
-            cells.append("-" if m is None else f.format(m) + "+-" + f.format(se or 0))
             if d is None:
-                cells.append("-")
-            else:
-                z = d[0] / d[1] if d[1] > 0 else 0.0
-                cells.append(f.format(d[0]) + "+-" + f.format(d[1]) + f" [{z:+.1f}]")
+                cells += ["-", "-"]
+                continue
+            delta, sigma, se_ref, m_ref, n = d
+            n_seeds = max(n_seeds, n)
+            z = delta / sigma if sigma > 0 else 0.0
+            # the yardstick: the standard error of a CAMPAIGN_SEEDS-seed mean
+            se_point = se_ref * math.sqrt(n / CAMPAIGN_SEEDS)
+            r = delta / se_point if se_point > 0 else 0.0
+            cells.append(f.format(m_ref) + "+-" + f.format(se_ref))
+            cells.append(f.format(delta) + "+-" + f.format(sigma) + f" [{z:+.1f}|{r:+.1f}]")
         lines.append(
             f"{case:18s} {cells[0]:>12s} {cells[1]:>16s} {cells[2]:>16s} {cells[3]:>22s} "
             f"{cells[4]:>11s} {cells[5]:>16s} {g['cpu_seconds']:6.2f} "
-            f"{ref['cpu_seconds']:6.2f} {g['max_overlap']:6.3f}"
+            f"{ref['cpu_seconds']:6.2f} {g['max_overlap']:6.3f} {n_seeds:5d}"
             + ("" if g["status"] == "ok" else f" {g['ok']}/{g['runs']} completed")
         )
     return "\n".join(lines)
@@ -503,11 +547,12 @@ def format_setting(
 def plot(records: list[dict], path: Path, t_end: float = T_END) -> None:
     """Cost (CPU s per run; particle-steps) against error (largest |bias| over
     the three observables, in units of its combined standard error), one
-    curve per case; unstable settings are not drawn."""
+    curve per case; unstable settings are not drawn. Over the seeds every
+    setting of a case ran (:func:`common_seeds`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    agg = aggregate(records, t_end)
+    agg = aggregate(common_seeds(records), t_end)
     cmp_ = compare(agg)
     fig = Figure(figsize=(11, 4.5), dpi=90)
     FigureCanvasAgg(fig)
@@ -765,7 +810,7 @@ def main(args: argparse.Namespace) -> int:
         print()
         print(format_setting(records, setting, args.t_end))
     print()
-    print(format_trends(records, [s for s in summary if s is not None], args.t_end))
+    print(format_trends(records, summary, args.t_end))
     plot(records, args.png, args.t_end)
     print(f"plot: {args.png}")
     return 0
