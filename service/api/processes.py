@@ -277,14 +277,14 @@ async def validated_inputs(request: Request, process: Process) -> Execution:
     more than the check), and then the references a process looks up in the
     store (fit-law's jobs, predict's stored law or calibration) in the pool.
     predict with the paper's law and its shipped calibration reads nothing
-    (:func:`_reads_nothing`) and never leaves the event loop.
+    (:func:`reads_nothing`) and never leaves the event loop.
     """
     state = request.app.state
     raw = await request.body()
     if process.id == "sweep" or len(raw) > INLINE_CHECK_BYTES:
         return await run_in_threadpool(checked_inputs, process, raw, state.settings, state.store)
     execution = checked_inputs(process, raw, state.settings, None)  # no store: no references
-    if process.references is not None and not _reads_nothing(process, execution.inputs):
+    if process.references is not None and not reads_nothing(process, execution.inputs):
         await run_in_threadpool(process.check_references, execution.model, state.store)
     return execution
 
@@ -393,20 +393,14 @@ async def execute(request: Request, process_id: ProcessIdPath):
         )
     state = request.app.state
     settings, store, executor = state.settings, state.store, state.executor
-    base_url = str(request.base_url)
     if process.sync and not wants_async(prefer):
-        if _reads_nothing(process, execution.inputs):
+        if reads_nothing(process, execution.inputs):
             outputs = run_inline(process, execution.inputs, settings, None)
         else:
             outputs = await run_in_threadpool(
                 run_inline, process, execution.inputs, settings, store
             )
-        headers = {"Preference-Applied": "respond-sync"} if wants_sync(prefer) else {}
-        doc = document(process, outputs, None, base_url, execution.outputs)
-        # outputs are JSON-safe; non-finite floats become null as in stored results
-        return Response(
-            to_json(doc, inf_nan_mode="null"), headers=headers, media_type="application/json"
-        )
+        return inline_results(process, outputs, execution.outputs, prefer)
     sync = wants_sync(prefer) and not wants_async(prefer)  # both asked: async wins
     refusal = sync_refusal(process, execution, settings) if sync else None
     record, created = await write_in_thread(
@@ -424,6 +418,7 @@ async def execute(request: Request, process_id: ProcessIdPath):
             require_successful(done)  # a failed or dismissed run: its problem (409, 410)
             headers["Preference-Applied"] = "respond-sync"
             headers["Content-Location"] = f"{job_href(record.id)}/results"
+            base_url = str(request.base_url)  # the links of its files are absolute
             return JSONResponse(
                 results_document(done, process, base_url, execution.outputs), headers=headers
             )
@@ -441,7 +436,22 @@ async def execute(request: Request, process_id: ProcessIdPath):
     return json_bytes(info, 201, headers)
 
 
-def _reads_nothing(process: Process, inputs: dict[str, Any]) -> bool:
+def inline_results(
+    process: Process, outputs: dict[str, Any], selected: list[str] | None, prefer: str | None
+) -> Response:
+    """The 200 answer of a synchronous run without a job (predict): its results
+    document, ``Preference-Applied: respond-sync`` when that was asked for.
+
+    Without a job there are no file links, hence no base URL to build."""
+    headers = {"Preference-Applied": "respond-sync"} if wants_sync(prefer) else {}
+    doc = document(process, outputs, None, "", selected)
+    # outputs are JSON-safe; non-finite floats become null as in stored results
+    return Response(
+        to_json(doc, inf_nan_mode="null"), headers=headers, media_type="application/json"
+    )
+
+
+def reads_nothing(process: Process, inputs: dict[str, Any]) -> bool:
     """A synchronous run that touches neither the database nor files.
 
     predict with the paper's law and its default (shipped) calibration, or
