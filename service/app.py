@@ -24,7 +24,7 @@ from . import __version__, db, problems, storage
 from .api import calibrations, jobs, landing, laws, openapi, processes, sweeps
 from .api.body_limit import BodySizeLimit
 from .api.deps import store_threads
-from .api.inline_predict import InlinePredict
+from .api.lean_execution import LeanExecution
 from .api.methods import HeadAndOptions
 from .auth import WriteGuard
 from .executors import make_executor
@@ -158,9 +158,9 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> Fa
     app.add_middleware(WriteGuard, router_app=app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
     app.add_middleware(HeadAndOptions, router_app=app)
-    # outermost: a plain synchronous predict is answered before any of the above
-    # runs, or handed to them untouched (api/inline_predict.py)
-    app.add_middleware(InlinePredict, router_app=app)
+    # outermost: a plain synchronous predict or submission is answered before any
+    # of the above runs, or handed to them untouched (api/lean_execution.py)
+    app.add_middleware(LeanExecution, router_app=app)
     for module in (landing, processes, jobs, sweeps, laws, calibrations):
         app.include_router(module.router)
     app.include_router(report_router)

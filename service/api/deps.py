@@ -66,9 +66,10 @@ async def read_in_thread(request: Request, fn: Callable[..., T], *args: Any, **k
     return await _in_thread(request.app.state.read_threads, fn, *args, **kwargs)
 
 
-async def write_in_thread(request: Request, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-    """A write of the store (a submission) on the app's write thread."""
-    return await _in_thread(request.app.state.write_thread, fn, *args, **kwargs)
+async def write_in_thread(state: Any, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """A write of the store (a submission) on the write thread of the app of ``state``
+    (``app.state``: the lean execution path has no Request)."""
+    return await _in_thread(state.write_thread, fn, *args, **kwargs)
 
 
 async def get_settings(request: Request) -> Settings:

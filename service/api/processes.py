@@ -53,6 +53,7 @@ from pydantic_core import to_json
 
 from .. import html, problems
 from ..processes import PROCESSES, InputError, LimitError, Process, execute_inline
+from ..queue import JobRecord
 from . import body
 from .deps import ProcessDep, ProcessIdPath, find_process, write_in_thread
 from .jobs import json_bytes, require_successful, status_document
@@ -392,7 +393,7 @@ async def execute(request: Request, process_id: ProcessIdPath):
             ]
         )
     state = request.app.state
-    settings, store, executor = state.settings, state.store, state.executor
+    settings, store = state.settings, state.store
     if process.sync and not wants_async(prefer):
         if reads_nothing(process, execution.inputs):
             outputs = run_inline(process, execution.inputs, settings, None)
@@ -403,14 +404,7 @@ async def execute(request: Request, process_id: ProcessIdPath):
         return inline_results(process, outputs, execution.outputs, prefer)
     sync = wants_sync(prefer) and not wants_async(prefer)  # both asked: async wins
     refusal = sync_refusal(process, execution, settings) if sync else None
-    record, created = await write_in_thread(
-        request,
-        executor.submit,
-        process.id,
-        execution.inputs,
-        idempotency_key=idempotency_key,
-        model=execution.model,
-    )
+    record, created = await queue(state, process, execution, idempotency_key)
     headers = {"Idempotent-Replayed": "true"} if not created else {}
     if sync and refusal is None:
         done = await run_in_threadpool(wait_for, store, record.id, settings.sync_timeout_seconds)
@@ -427,6 +421,28 @@ async def execute(request: Request, process_id: ProcessIdPath):
             f"still {record.status} after {settings.sync_timeout_seconds:g} s "
             "(the synchronous wait): follow Location"
         )
+    return queued_answer(record, headers, prefer, refusal)
+
+
+async def queue(
+    state: Any, process: Process, execution: Execution, idempotency_key: str | None
+) -> tuple[JobRecord, bool]:
+    """Queue the job of a checked execution on the app's write thread: ``(record, created)``."""
+    return await write_in_thread(
+        state,
+        state.executor.submit,
+        process.id,
+        execution.inputs,
+        idempotency_key=idempotency_key,
+        model=execution.model,
+    )
+
+
+def queued_answer(
+    record: JobRecord, headers: dict[str, str], prefer: str | None, refusal: str | None = None
+) -> Response:
+    """The 201 of a queued job: ``Location``, its statusInfo, and ``refusal`` (why it did
+    not run synchronously) as the message when there is one."""
     headers["Location"] = job_href(record.id)
     if wants_async(prefer):
         headers["Preference-Applied"] = "respond-async"

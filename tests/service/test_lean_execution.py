@@ -1,15 +1,18 @@
-"""The synchronous predict's lean path answers exactly as the execution route does.
+"""The lean execution path answers exactly as the execution route does.
 
-:class:`~floclab.service.api.inline_predict.InlinePredict` answers a plain
-synchronous predict before FastAPI routes it. Every request here goes to two
-apps of the same settings: the app as served, and the same app without that
-middleware (the execution route alone). Status, headers (in order) and body
-must be the same bytes, for generated requests well-formed or not: extra
-fields, wrong types, out-of-range and non-finite numbers, unparseable
-bodies, ``outputs`` selections, stored-law references, Prefer and
-Idempotency-Key headers, with the write token on and off and a body limit
-smaller than some bodies. A spy counts the requests the lean path answered
-itself, so that a test where it never did (or always did) fails.
+:class:`~floclab.service.api.lean_execution.LeanExecution` answers a plain
+synchronous predict and a plain submission before FastAPI routes them.
+Every request here goes to two apps of the same settings: the app as
+served, and the same app without that middleware (the execution route
+alone). Status, headers (in order) and body must be the same bytes (a
+queued job's id and times masked), and both must hold as many jobs
+afterwards, for generated requests well-formed or not: extra fields, wrong
+types, out-of-range and non-finite numbers, unparseable bodies, ``outputs``
+selections, stored-law references, scenes over the limits, other
+processes, Prefer and Idempotency-Key headers, with the write token on and
+off and a body limit smaller than some bodies. A spy records which
+requests the lean path answered itself, so that a test where it never did
+(or always did) fails.
 """
 
 from __future__ import annotations
@@ -29,12 +32,12 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore")  # starlette's note about httpx2
     from fastapi.testclient import TestClient
 
-from floclab.service.api import inline_predict
-from floclab.service.api.inline_predict import InlinePredict
+from floclab.service.api.lean_execution import LeanExecution
 from floclab.service.app import create_app
 from floclab.service.settings import Settings
 
 PATH = "/processes/predict/execution"
+SUBMIT = "/processes/simulate/execution"
 TOKEN = "s3cret"
 README = {
     "inputs": {
@@ -46,7 +49,7 @@ README = {
 
 
 def _without_lean_path(app):
-    app.user_middleware = [m for m in app.user_middleware if m.cls is not InlinePredict]
+    app.user_middleware = [m for m in app.user_middleware if m.cls is not LeanExecution]
     return app
 
 
@@ -72,12 +75,17 @@ class Pair:
         self.lean.__exit__(*exc)
         self.full.__exit__(*exc)
 
-    def both(self, content: bytes, headers: dict[str, str]):
+    def both(self, content: bytes, headers: dict[str, str], path: str = PATH):
         lean, full = (
-            client.post(PATH, content=content, headers=headers) for client in (self.lean, self.full)
+            client.post(path, content=content, headers=headers) for client in (self.lean, self.full)
         )
         assert _bytes(lean) == _bytes(full)
+        assert _jobs(self.lean) == _jobs(self.full)  # one job per 201, none otherwise
         return lean
+
+
+def _jobs(client) -> int:
+    return client.app.state.store.page(limit=0).total
 
 
 #: what differs between two queued jobs (a predict with Prefer: respond-async)
@@ -93,7 +101,7 @@ def _bytes(response) -> tuple[int, list[tuple[bytes, bytes]], bytes]:
 
 @pytest.fixture(scope="module")
 def open_pair(tmp_path_factory):
-    with Pair(tmp_path_factory.mktemp("open")) as pair:
+    with Pair(tmp_path_factory.mktemp("open"), max_particles=50) as pair:
         yield pair
 
 
@@ -106,16 +114,28 @@ def guarded_pair(tmp_path_factory):
 
 @pytest.fixture
 def answered(monkeypatch):
-    """The requests the lean path answered itself (True) or handed on (False)."""
+    """For each execution request, whether the lean path answered it itself (True)
+    or handed it to the app (False)."""
     seen: list[bool] = []
-    answer = InlinePredict._answer
+    call = LeanExecution.__call__
 
-    def spy(self, raw, prefer):
-        response = answer(self, raw, prefer)
-        seen.append(response is not None)
-        return response
+    async def spy(self, scope, receive, send):
+        inner, handed = self.app, False
 
-    monkeypatch.setattr(inline_predict.InlinePredict, "_answer", spy)
+        async def app(*args):
+            nonlocal handed
+            handed = True
+            await inner(*args)
+
+        self.app = app  # TestClient sends one request at a time
+        try:
+            await call(self, scope, receive, send)
+        finally:
+            self.app = inner
+        if scope["type"] == "http" and scope["path"].endswith("/execution"):
+            seen.append(not handed)
+
+    monkeypatch.setattr(LeanExecution, "__call__", spy)
     return seen
 
 
@@ -256,6 +276,30 @@ def headers(draw) -> dict[str, str]:
     return out
 
 
+@st.composite
+def scenes(draw) -> Any:
+    """A small valid scene, then up to two fields changed (to anything)."""
+    if draw(st.booleans()):
+        scene: dict[str, Any] = {"kind": "binary", "t_end": draw(st.floats(0.01, 1))}
+    else:
+        scene = {"N": draw(st.integers(1, 60)), "t_end": draw(st.floats(0.1, 5))}
+    if draw(st.booleans()):
+        scene["seed"] = draw(st.integers(0, 2**63))
+    fields = ["N", "phi", "D", "St", "Co", "Lx", "T_c", "substeps", "dt", "kind", "nope"]
+    for _ in range(draw(st.sampled_from([0, 0, 1, 2]))):
+        scene[draw(st.sampled_from(fields))] = draw(value)
+    return scene if draw(st.integers(0, 8)) else draw(odd)
+
+
+@st.composite
+def submissions(draw) -> bytes:
+    members = {"outputs": outputs, "response": st.sampled_from(["raw", "x"]), "extra": value}
+    text = json.dumps({"inputs": draw(scenes()), **_sometimes(draw, members)})
+    if draw(st.integers(0, 15)) == 0:
+        text = text[: draw(st.integers(0, len(text)))]
+    return text.encode()
+
+
 HYPOTHESIS = settings(
     max_examples=300,
     deadline=None,
@@ -286,8 +330,33 @@ def test_what_the_lean_path_hands_on(open_pair, guarded_pair, answered):
     assert guarded_pair.both(body, {"Authorization": f"Bearer {TOKEN}"}).status_code == 200
     big = json.dumps({"inputs": {**README["inputs"], "t": [1.0] * 200}}).encode()
     assert guarded_pair.both(big, {"Authorization": f"Bearer {TOKEN}"}).status_code == 413
-    # the async and idempotent ones were never read here; the rest were, then handed on
-    assert answered == [False, False, True]
+    assert answered == [False] * 6 + [True, False]
+
+
+def test_a_plain_submission_is_answered_by_the_lean_path(open_pair, guarded_pair, answered):
+    scene = json.dumps({"inputs": {"kind": "binary", "t_end": 0.05}}).encode()
+    for prefer in ({}, {"Prefer": "respond-async"}):
+        r = open_pair.both(scene, prefer, SUBMIT)
+        assert r.status_code == 201 and r.headers["location"].startswith("/jobs/")
+    assert r.headers["preference-applied"] == "respond-async"
+    token = {"Authorization": f"Bearer {TOKEN}"}
+    assert guarded_pair.both(scene, token, SUBMIT).status_code == 201
+    assert answered == [True, True, True]
+
+
+def test_what_the_lean_path_hands_on_of_submissions(open_pair, answered):
+    scene = {"kind": "binary", "t_end": 0.05}
+    body = json.dumps({"inputs": scene}).encode()
+    open_pair.both(body, {"Idempotency-Key": "k2"}, SUBMIT)  # replays stay the route's
+    assert open_pair.both(body, {"Idempotency-Key": "k2"}, SUBMIT).status_code == 201
+    open_pair.both(body, {"Prefer": "respond-sync"}, SUBMIT)  # waited for (here: no worker)
+    sweep = {"inputs": {"base": scene, "grid": {"Co": [1e-4, 2e-4]}}}
+    open_pair.both(json.dumps(sweep).encode(), {}, "/processes/sweep/execution")
+    assert open_pair.both(body, {}, "/processes/nope/execution").status_code == 404
+    too_many = json.dumps({"inputs": {"N": 100, "D": 0.05, "t_end": 1}}).encode()
+    assert open_pair.both(too_many, {}, SUBMIT).status_code == 413
+    assert open_pair.both(b'{"inputs": {"N": "5"}}', {}, SUBMIT).status_code == 422
+    assert answered == [False] * 7
 
 
 @pytest.fixture
@@ -309,6 +378,16 @@ def test_generated_requests_are_answered_the_same(open_pair, both_ways, body, he
 @given(body=bodies(), headers=headers())
 def test_generated_requests_with_a_token_and_a_body_limit(guarded_pair, both_ways, body, headers):
     guarded_pair.both(body, headers)
+
+
+@HYPOTHESIS
+@given(
+    body=submissions(),
+    headers=headers(),
+    process=st.sampled_from(["simulate"] * 6 + ["predict", "sweep", "fit-law", "calibrate", "x"]),
+)
+def test_generated_submissions_are_answered_the_same(open_pair, both_ways, body, headers, process):
+    open_pair.both(body, headers, f"/processes/{process}/execution")
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=list(HealthCheck))
