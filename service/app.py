@@ -26,6 +26,7 @@ from .api.body_limit import BodySizeLimit
 from .api.deps import store_threads
 from .api.lean_execution import LeanExecution
 from .api.methods import HeadAndOptions
+from .api.submissions import SubmissionBatcher
 from .auth import WriteGuard
 from .executors import make_executor
 from .queue import JobStore
@@ -58,6 +59,7 @@ async def lifespan(app: FastAPI):
     watcher = JobWatcher(store)
     app.state.store, app.state.executor, app.state.watcher = store, executor, watcher
     app.state.read_threads, app.state.write_thread = store_threads()
+    app.state.submissions = SubmissionBatcher(app.state.write_thread, executor)
     app.state.reconciler = reconciler
     if reconciler is not None:
         reconciler.start()
@@ -151,7 +153,7 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> Fa
     app.state.executor = None
     app.state.watcher = None
     app.state.reconciler = None
-    app.state.read_threads = app.state.write_thread = None
+    app.state.read_threads = app.state.write_thread = app.state.submissions = None
 
     problems.install(app)
     # innermost first: the token is checked after the body limit and before any route

@@ -26,7 +26,7 @@ import logging
 from abc import ABC, abstractmethod
 from typing import Any
 
-from .queue import JobRecord, JobStore
+from .queue import JobRecord, JobStore, Submission
 from .settings import Settings
 
 log = logging.getLogger("floclab.executors")
@@ -69,6 +69,16 @@ class Executor(ABC):
         if created:
             self.notify()
         return record, created
+
+    def submit_many(
+        self, submissions: list[Submission]
+    ) -> list[tuple[JobRecord, bool] | Exception]:
+        """Queue several jobs in one transaction (see :meth:`JobStore.submit_many`) and
+        wake the workers once."""
+        outcomes = self.store.submit_many(submissions)
+        if any(not isinstance(outcome, Exception) and outcome[1] for outcome in outcomes):
+            self.notify()
+        return outcomes
 
     def cancel(self, job_id: str) -> JobRecord:
         """Dismiss a job; a running one stops at its next heartbeat."""

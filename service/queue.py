@@ -189,6 +189,19 @@ class JobPage:
     next: Cursor | None
 
 
+@dataclasses.dataclass(frozen=True)
+class Submission:
+    """One job to queue (the arguments of :meth:`JobStore.submit`)."""
+
+    process: str
+    inputs: dict
+    idempotency_key: str | None = None
+    parent_id: str | None = None
+    max_attempts: int | None = None
+    #: the inputs validated as the process's model, if the caller has them
+    model: Any = None
+
+
 def _values(value: str | Iterable[str] | None) -> list[str] | None:
     if value is None:
         return None
@@ -403,23 +416,36 @@ class _SQLiteSubmits:
     ) -> tuple[JobRecord | None, str | None]:
         """Insert the job of ``values`` unless ``idempotency_key`` names a job already:
         then that job and its request hash, and nothing is inserted."""
+        return self.submit_many([(values, idempotency_key)])[0]
+
+    def submit_many(
+        self, jobs: list[tuple[dict[str, Any], str | None]]
+    ) -> list[tuple[JobRecord | None, str | None]]:
+        """:meth:`submit` of each ``(values, idempotency_key)``, in order, in one
+        transaction: one commit (one fsync) for all; any error rolls all back."""
         conn = self.connection()
         conn.execute("BEGIN IMMEDIATE")
         try:
-            if idempotency_key is not None:
-                row = conn.execute(
-                    f"SELECT {_RECORD_COLUMNS}, request_hash FROM jobs WHERE idempotency_key = ?",
-                    (idempotency_key,),
-                ).fetchone()
-                if row is not None:
-                    conn.execute("ROLLBACK")
-                    return _row_record(row[:-1]), row[-1]
-            conn.execute(_INSERT_SQL, [_column_value(k, values[k]) for k in _INSERT_FIELDS])
+            answers = [self._insert(conn, values, key) for values, key in jobs]
             conn.execute("COMMIT")
         except BaseException:
             if conn.in_transaction:
                 conn.execute("ROLLBACK")
             raise
+        return answers
+
+    @staticmethod
+    def _insert(
+        conn: sqlite3.Connection, values: dict[str, Any], idempotency_key: str | None
+    ) -> tuple[JobRecord | None, str | None]:
+        if idempotency_key is not None:
+            row = conn.execute(
+                f"SELECT {_RECORD_COLUMNS}, request_hash FROM jobs WHERE idempotency_key = ?",
+                (idempotency_key,),
+            ).fetchone()
+            if row is not None:
+                return _row_record(row[:-1]), row[-1]
+        conn.execute(_INSERT_SQL, [_column_value(k, values[k]) for k in _INSERT_FIELDS])
         return None, None
 
 
@@ -602,15 +628,82 @@ class JobStore:
         :data:`CHILD_KEY_PREFIX` belong to sweep children
         (:class:`ReservedIdempotencyKey`).
         """
-        if idempotency_key is not None and idempotency_key.startswith(CHILD_KEY_PREFIX):
-            raise ReservedIdempotencyKey(idempotency_key)
-        digest = request_hash(process, inputs, parent_id)
+        submission = Submission(process, inputs, idempotency_key, parent_id, max_attempts, model)
+        outcome = self.submit_many([submission])[0]
+        if isinstance(outcome, Exception):
+            raise outcome
+        return outcome
+
+    def submit_many(
+        self, submissions: builtins.list[Submission]
+    ) -> builtins.list[tuple[JobRecord, bool] | Exception]:
+        """:meth:`submit` of each submission, committed together: one transaction and
+        one fsync for all of them (what the API's write thread does with the
+        submissions that arrived while it committed the previous ones).
+
+        Returns, in order, each one's ``(record, created)`` or the exception
+        :meth:`submit` would have raised for it. A job is durable when this
+        returns. If the common transaction fails, each submission is tried
+        again in a transaction of its own, so that one bad row fails only itself.
+        """
+        outcomes: builtins.list[tuple[JobRecord, bool] | Exception | None] = [None] * len(
+            submissions
+        )
+        prepared: builtins.list[tuple[int, dict[str, Any], str | None]] = []
+        for i, submission in enumerate(submissions):
+            try:
+                prepared.append((i, self._values(submission), submission.idempotency_key))
+            except Exception as exc:  # e.g. a reserved key
+                outcomes[i] = exc
+        jobs = [(values, key) for _, values, key in prepared]
+        with self._write_lock:
+            answers = self._insert_many(jobs)
+        for (i, values, key), answer in zip(prepared, answers):
+            if isinstance(answer, Exception):
+                outcomes[i] = answer
+                continue
+            existing, existing_hash = answer
+            if existing is None:
+                outcomes[i] = (JobRecord(**{k: values[k] for k in _RECORD_FIELDS}), True)
+            elif existing_hash != values["request_hash"]:
+                outcomes[i] = IdempotencyConflict(cast(str, key), existing.id)
+            else:
+                outcomes[i] = (existing, False)
+        return cast(builtins.list[tuple[JobRecord, bool] | Exception], outcomes)
+
+    def _insert_many(
+        self, jobs: builtins.list[tuple[dict[str, Any], str | None]]
+    ) -> builtins.list[tuple[JobRecord | None, str | None] | Exception]:
+        """Each job inserted (or its key's job found), together if possible, under the
+        write lock."""
+        if not jobs:
+            return []
+        together = self._submits.submit_many if self._submits is not None else self._submit_cores
+        try:
+            return list(together(jobs))
+        except Exception as exc:
+            if len(jobs) == 1:
+                return [exc]
+        one: Callable[[dict[str, Any], str | None], tuple[JobRecord | None, str | None]]
+        one = self._submits.submit if self._submits is not None else self._submit_core
+        answers: builtins.list[tuple[JobRecord | None, str | None] | Exception] = []
+        for values, key in jobs:
+            try:
+                answers.append(one(values, key))
+            except Exception as exc:
+                answers.append(exc)
+        return answers
+
+    def _values(self, submission: Submission) -> dict[str, Any]:
+        """The row of a new job for ``submission``."""
+        key = submission.idempotency_key
+        if key is not None and key.startswith(CHILD_KEY_PREFIX):
+            raise ReservedIdempotencyKey(key)
+        process, inputs = submission.process, submission.inputs
         from .reuse import key_of
 
-        # simulate jobs: reuse of finished runs
-        content_key = key_of(process, inputs if model is None else model)
         now = utcnow()
-        values: dict[str, Any] = {
+        return {
             "id": str(uuid.uuid4()),
             "process": process,
             "status": ACCEPTED,
@@ -618,29 +711,29 @@ class JobStore:
             "outputs": None,
             "message": "queued",
             "progress": 0.0,
-            "parent_id": parent_id,
-            "idempotency_key": idempotency_key,
-            "request_hash": digest,
+            "parent_id": submission.parent_id,
+            "idempotency_key": key,
+            "request_hash": request_hash(process, inputs, submission.parent_id),
             "attempts": 0,
-            "max_attempts": max_attempts or self.max_attempts,
+            "max_attempts": submission.max_attempts or self.max_attempts,
             "worker_id": None,
             "lease_expires": None,
             "created": now,
             "started": None,
             "finished": None,
             "updated": now,
-            "content_key": content_key,
+            # simulate jobs: reuse of finished runs
+            "content_key": key_of(
+                process, inputs if submission.model is None else submission.model
+            ),
         }
-        with self._write_lock:
-            if self._submits is not None:
-                existing, existing_hash = self._submits.submit(values, idempotency_key)
-            else:
-                existing, existing_hash = self._submit_core(values, idempotency_key)
-        if existing is not None:
-            if existing_hash != digest:
-                raise IdempotencyConflict(cast(str, idempotency_key), existing.id)
-            return existing, False
-        return JobRecord(**{k: values[k] for k in _RECORD_FIELDS}), True
+
+    def _submit_cores(
+        self, jobs: builtins.list[tuple[dict[str, Any], str | None]]
+    ) -> builtins.list[tuple[JobRecord | None, str | None]]:
+        """:meth:`_SQLiteSubmits.submit_many` through SQLAlchemy Core: one transaction."""
+        with self._writer.begin() as conn:
+            return [self._core_insert(conn, values, key) for values, key in jobs]
 
     def _submit_core(
         self, values: dict[str, Any], idempotency_key: str | None
@@ -648,18 +741,23 @@ class JobStore:
         """:meth:`_SQLiteSubmits.submit` through SQLAlchemy Core (databases other than a
         SQLite file). Core, not the ORM: the unit of work would cost twice the
         transaction itself."""
+        return self._submit_cores([(values, idempotency_key)])[0]
+
+    @staticmethod
+    def _core_insert(
+        conn, values: dict[str, Any], idempotency_key: str | None
+    ) -> tuple[JobRecord | None, str | None]:
         table = Job.__table__
-        with self._writer.begin() as conn:
-            if idempotency_key is not None:
-                existing = (
-                    conn.execute(select(table).where(table.c.idempotency_key == idempotency_key))
-                    .mappings()
-                    .first()
-                )
-                if existing is not None:
-                    record = JobRecord(**{k: existing[k] for k in _RECORD_FIELDS})
-                    return record, existing["request_hash"]
-            conn.execute(insert(Job), values)
+        if idempotency_key is not None:
+            existing = (
+                conn.execute(select(table).where(table.c.idempotency_key == idempotency_key))
+                .mappings()
+                .first()
+            )
+            if existing is not None:
+                record = JobRecord(**{k: existing[k] for k in _RECORD_FIELDS})
+                return record, existing["request_hash"]
+        conn.execute(insert(Job), values)
         return None, None
 
     def _new_job(self, process, inputs, digest, key, parent_id, max_attempts) -> Job:

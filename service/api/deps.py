@@ -40,7 +40,8 @@ READ_THREADS = 2
 
 
 def store_threads() -> tuple[ThreadPoolExecutor, ThreadPoolExecutor]:
-    """The pools of :func:`read_in_thread` and :func:`write_in_thread` (one pair per app).
+    """The pools of :func:`read_in_thread` and of the submissions (one pair per app;
+    :class:`~floclab.service.api.submissions.SubmissionBatcher` commits on the second).
 
     Writes get one thread: the store serializes them anyway (one SQLite
     writer, and a lock in :class:`~floclab.service.queue.JobStore`), and
@@ -64,12 +65,6 @@ async def _in_thread(pool: ThreadPoolExecutor, fn: Callable[..., T], *args, **kw
 async def read_in_thread(request: Request, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     """A short blocking read of the store (a lookup, a page) on the app's read threads."""
     return await _in_thread(request.app.state.read_threads, fn, *args, **kwargs)
-
-
-async def write_in_thread(state: Any, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
-    """A write of the store (a submission) on the write thread of the app of ``state``
-    (``app.state``: the lean execution path has no Request)."""
-    return await _in_thread(state.write_thread, fn, *args, **kwargs)
 
 
 async def get_settings(request: Request) -> Settings:

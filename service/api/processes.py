@@ -53,9 +53,9 @@ from pydantic_core import to_json
 
 from .. import html, problems
 from ..processes import PROCESSES, InputError, LimitError, Process, execute_inline
-from ..queue import JobRecord
+from ..queue import JobRecord, Submission
 from . import body
-from .deps import ProcessDep, ProcessIdPath, find_process, write_in_thread
+from .deps import ProcessDep, ProcessIdPath, find_process
 from .jobs import json_bytes, require_successful, status_document
 from .links import job_href, process_links
 from .models import (
@@ -427,15 +427,12 @@ async def execute(request: Request, process_id: ProcessIdPath):
 async def queue(
     state: Any, process: Process, execution: Execution, idempotency_key: str | None
 ) -> tuple[JobRecord, bool]:
-    """Queue the job of a checked execution on the app's write thread: ``(record, created)``."""
-    return await write_in_thread(
-        state,
-        state.executor.submit,
-        process.id,
-        execution.inputs,
-        idempotency_key=idempotency_key,
-        model=execution.model,
+    """Queue the job of a checked execution: ``(record, created)`` once it is committed,
+    with the other submissions waiting for the write thread (:mod:`.submissions`)."""
+    submission = Submission(
+        process.id, execution.inputs, idempotency_key=idempotency_key, model=execution.model
     )
+    return await state.submissions.submit(submission)
 
 
 def queued_answer(

@@ -14,6 +14,7 @@ from floclab.service.queue import (
     JobNotFound,
     JobStore,
     ReservedIdempotencyKey,
+    Submission,
     child_key,
 )
 from sqlalchemy import inspect, text
@@ -173,6 +174,60 @@ def test_idempotent_submission(store):
         store.submit("simulate", {"N": 11}, idempotency_key="k1")
     assert first.id in str(err.value)
     assert store.list()[1] == 1
+
+
+@pytest.mark.parametrize("through", ["sqlite3", "sqlalchemy"])
+def test_submissions_committed_together_answer_each_as_submit_would(url, through):
+    store = JobStore(url, lease_seconds=5, max_attempts=3) if through == "sqlite3" else None
+    store = store or _core_store(url)
+    try:
+        first, _ = store.submit("simulate", {"N": 1}, idempotency_key="k0")
+        commits = []
+        if store._submits is not None:
+            store._submits.connection().set_trace_callback(
+                lambda sql: commits.append(sql) if sql == "COMMIT" else None
+            )
+        outcomes = store.submit_many(
+            [
+                Submission("simulate", {"N": 2}),
+                Submission("simulate", {"N": 1}, idempotency_key="k0"),  # a replay
+                Submission("simulate", {"N": 9}, idempotency_key="k0"),  # a conflict
+                Submission("simulate", {"N": 3}, idempotency_key="k1"),
+                Submission("simulate", {"N": 3}, idempotency_key="k1"),  # the one just above
+                Submission("simulate", {"N": 4}, idempotency_key=child_key("p", 0)),
+                Submission("sweep", {"grid": {}}, max_attempts=7),
+            ]
+        )
+        new, replay, conflict, keyed, same, reserved, sweep = outcomes
+        assert new[1] and store.get(new[0].id) == new[0]
+        assert replay == (first, False)
+        assert isinstance(conflict, IdempotencyConflict) and first.id in str(conflict)
+        assert keyed[1] and same == (keyed[0], False)
+        assert isinstance(reserved, ReservedIdempotencyKey)
+        assert sweep[1] and sweep[0].max_attempts == 7
+        assert store.list()[1] == 4  # the first job and three new ones
+        if store._submits is not None:
+            assert commits == ["COMMIT"]  # one transaction, one fsync
+    finally:
+        store.close()
+
+
+def test_a_row_that_fails_in_a_batch_fails_only_itself(store, monkeypatch):
+    insert = store._submits._insert
+
+    def failing(conn, values, key):
+        if values["inputs"] == {"bad": True}:
+            raise sqlite3.IntegrityError("refused")
+        return insert(conn, values, key)
+
+    monkeypatch.setattr(store._submits, "_insert", failing)
+    good, bad, other = store.submit_many(
+        [Submission("simulate", {"N": 1}), Submission("x", {"bad": True}), Submission("y", {})]
+    )
+    assert isinstance(bad, sqlite3.IntegrityError)
+    assert good[1] and other[1] and store.list()[1] == 2
+    with pytest.raises(sqlite3.IntegrityError):
+        store.submit("x", {"bad": True})
 
 
 # ------------------------------------------------------------------ claims
