@@ -25,6 +25,7 @@ Decisions the paper leaves open (docs/model.md §12) are made here:
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import TYPE_CHECKING, Literal
 
@@ -155,6 +156,46 @@ def default_numerics(
     if T_c is None:
         tc = SAMPLE_QUANTUM * substeps / math.ceil(SAMPLE_QUANTUM * substeps / tc - 1e-9)
     return tc, substeps
+
+
+def approach_speed_floor(D: float, Co: float, rho_s: float, u_in_floor: float | None) -> float:
+    """:attr:`Scene.approach_speed_floor` of a scene with these fields."""
+    if u_in_floor is not None:
+        return u_in_floor
+    effective_mass = math.pi * D**3 * rho_s / 6 / 2
+    coh = math.sqrt(4 * Co * (COH_RANGE_OVER_D * D) / (3 * effective_mass))
+    return max(coh, 1e-3)
+
+
+def explicit_stability_limit(lubrication: bool, lub_k2: str, St: float) -> float:
+    """:attr:`Scene.explicit_stability_limit` of a scene with these fields."""
+    if not lubrication:
+        return math.inf
+    k1, k2 = lubrication_coefficients(math.log(4 * ZETA_MIN_OVER_D), K2_SLOPES[lub_k2])
+    k1, k2 = abs(k1), abs(k2)
+    rate = max(k1, 2.5 * k2, 0.5 * (k1 + 2.5 * k2)) / St
+    return 0.5 / rate
+
+
+@functools.lru_cache(maxsize=1024)
+def _scene_numerics(
+    D: float,
+    Co: float,
+    rho_s: float,
+    u_in_floor: float | None,
+    lubrication: bool,
+    lub_k2: str,
+    St: float,
+    T_c: float | None,
+    substeps: int | None,
+) -> tuple[float, int]:
+    """:func:`default_numerics` of a scene from the fields it depends on, cached:
+    validating a scene, checking its limits, its cost and its content key read
+    the time step a dozen times. (The frozen model cannot keep it itself:
+    ``model_copy(update=...)`` would carry a stale value along.)"""
+    floor = approach_speed_floor(D, Co, rho_s, u_in_floor)
+    limit = explicit_stability_limit(lubrication, lub_k2, St)
+    return default_numerics(D, floor, limit, T_c, substeps)
 
 
 class Scene(BaseModel):
@@ -335,10 +376,14 @@ class Scene(BaseModel):
         return self._numerics()[1]
 
     def _numerics(self) -> tuple[float, int]:
-        return default_numerics(
+        return _scene_numerics(
             self.D,
-            self.approach_speed_floor,
-            self.explicit_stability_limit,
+            self.Co,
+            self.rho_s,
+            self.u_in_floor,
+            self.lubrication,
+            self.lub_k2,
+            self.St,
             self.T_c,
             self.substeps,
         )
@@ -347,8 +392,8 @@ class Scene(BaseModel):
     def time_step(self) -> float:
         if self.dt is not None:
             return self.dt
-        contact_time, substeps = self._numerics()  # one evaluation for both (validation
-        return contact_time / substeps  # and the limits read time_step a dozen times)
+        contact_time, substeps = self._numerics()
+        return contact_time / substeps
 
     @property
     def sample_interval(self) -> float:
@@ -427,12 +472,7 @@ class Scene(BaseModel):
         rotation at 2.5 |k2|/St (both largest at zeta_min); explicit kicks are
         stable below dt = 2/rate, we keep a factor 4 margin (dt < 0.5/rate).
         """
-        if not self.lubrication:
-            return math.inf
-        k1, k2 = lubrication_coefficients(math.log(4 * ZETA_MIN_OVER_D), K2_SLOPES[self.lub_k2])
-        k1, k2 = abs(k1), abs(k2)
-        rate = max(k1, 2.5 * k2, 0.5 * (k1 + 2.5 * k2)) / self.St
-        return 0.5 / rate
+        return explicit_stability_limit(self.lubrication, self.lub_k2, self.St)
 
     def contact_coefficients(self) -> dict[str, float]:
         """Hertz/tangential constants (Ray et al. 2015, Biegert et al. 2017).
@@ -454,10 +494,7 @@ class Scene(BaseModel):
 
     @property
     def approach_speed_floor(self) -> float:
-        if self.u_in_floor is not None:
-            return self.u_in_floor
-        coh = math.sqrt(4 * self.Co * self.coh_range / (3 * self.effective_mass))
-        return max(coh, 1e-3)
+        return approach_speed_floor(self.D, self.Co, self.rho_s, self.u_in_floor)
 
     def derived(self) -> dict[str, float]:
         """Derived quantities, for reports and the trajectory file."""

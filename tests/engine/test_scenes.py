@@ -202,3 +202,19 @@ def test_a_run_shorter_than_the_output_interval_stops_at_t_end():
     r = simulate(s)
     assert r.t[-1] == pytest.approx(0.1, rel=1e-9)
     assert r.stats["steps"] == round(0.1 / s.time_step)
+
+
+def test_derived_numerics_follow_the_fields_even_through_model_copy():
+    """The scene's T_c, substeps and dt are cached by the fields they depend on
+    (scene._scene_numerics), not on the instance: a copy with other fields
+    gets its own, and each equals default_numerics evaluated directly."""
+    from floclab.engine.scene import default_numerics
+
+    scene = Scene(N=20, t_end=1.0, St=0.1, Co=5e-4)
+    for changed in (scene, scene.model_copy(update={"St": 0.001}), Scene(N=20, t_end=1, D=0.04)):
+        expected = default_numerics(
+            changed.D, changed.approach_speed_floor, changed.explicit_stability_limit
+        )
+        assert (changed.contact_time, changed.steps_per_collision) == expected
+        assert changed.time_step == expected[0] / expected[1]
+    assert scene.model_copy(update={"St": 0.001}).time_step != scene.time_step
