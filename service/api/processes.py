@@ -458,10 +458,14 @@ def inline_results(
     Without a job there are no file links, hence no base URL to build."""
     headers = {"Preference-Applied": "respond-sync"} if wants_sync(prefer) else {}
     doc = document(process, outputs, None, "", selected)
-    # outputs are JSON-safe; non-finite floats become null as in stored results
-    return Response(
-        to_json(doc, inf_nan_mode="null"), headers=headers, media_type="application/json"
-    )
+    content = None
+    if len(doc) == len(outputs):  # all of the outputs: one serialization checks and answers
+        content = to_json(doc, inf_nan_mode="constants")
+    if content is None or b"NaN" in content or b"Infinity" in content:
+        check_finite_outputs(outputs)
+        # JSON-safe now; a non-finite float left (none is) would become null
+        content = to_json(doc, inf_nan_mode="null")
+    return Response(content, headers=headers, media_type="application/json")
 
 
 def reads_nothing(process: Process, inputs: dict[str, Any]) -> bool:
@@ -496,12 +500,17 @@ def wait_for(store: Any, job_id: str, timeout: float):
 
 
 def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any:
-    """A synchronous execution: the process's outputs, or a 422 naming what is wrong."""
+    """A synchronous execution: the process's outputs, or a 422 naming what is wrong
+    (their finiteness is checked by :func:`inline_results`, on its serialization)."""
     try:
         # processes return JSON-safe dicts (see processes/base.py): no jsonable_encoder pass
-        outputs = execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
+        return execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
     except ValueError as exc:  # raised by the law for inputs it cannot evaluate
         raise problems.bad_inputs(str(exc)) from None
+
+
+def check_finite_outputs(outputs: Any) -> None:
+    """A 422 naming the first output that is not finite (JSON has no inf or NaN)."""
     where = body.non_finite(outputs)
     if where is not None:  # JSON has no inf/NaN: the law cannot be evaluated there
         field = ".".join(str(part) for part in where)
@@ -509,7 +518,6 @@ def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any
             f"the outputs are not finite at these inputs ({field} = {_at(outputs, where)}); "
             "the law does not extend this far"
         )
-    return outputs
 
 
 def _at(value: Any, path: tuple) -> Any:

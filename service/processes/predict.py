@@ -42,15 +42,24 @@ def _first_non_finite(result: dict) -> str | None:
         if isinstance(value, float):
             finite = math.isfinite(value)
         elif isinstance(value, list):
-            try:  # a curve (numbers only): the C loop costs a tenth of a generator's
-                finite = all(map(math.isfinite, value))
-            except TypeError:  # not only numbers (the warnings): each float
-                finite = all(math.isfinite(v) for v in value if isinstance(v, float))
+            finite = _all_finite(value)
         else:
             continue
         if not finite:
             return key
     return None
+
+
+def _all_finite(values: list) -> bool:
+    """Whether every float of ``values`` is finite."""
+    try:
+        # a curve (numbers only): a sum with an inf or NaN in it is not finite, and a
+        # finite sum (one C loop, a third of the loop below) settles it
+        if math.isfinite(sum(values)):
+            return True
+        return all(map(math.isfinite, values))  # an overflow of the sum, or a real one
+    except TypeError:  # not only numbers (the warnings): each float
+        return all(math.isfinite(v) for v in values if isinstance(v, float))
 
 
 def _stored_law(store, law_id: str):
