@@ -5,7 +5,8 @@ the Python clients of earlier versions saturated a core before the server
 did, so they measured themselves):
 
 * scenarios: ``predict`` executed synchronously (the paper's law, the
-  Strom laboratory case), ``submit`` (a tiny simulate job queued with
+  Strom laboratory case, 101 times), ``predict-readme`` (the README's
+  example: three times), ``submit`` (a tiny simulate job queued with
   ``Prefer: respond-async``), ``status`` (``GET /jobs/{id}``), ``list``
   (``GET /jobs?limit=10``), ``list-status`` (``?status=failed&limit=10``) and
   ``list-parent`` (``?parent=`` of a 1 500-run sweep, ``limit=10``);
@@ -64,6 +65,12 @@ import httpx
 from .client import Client, default_token
 
 PREDICT = {"physical": {"G": 35.0, "D_p": 7e-6, "c": 0.05, "rho_p": 2500.0}, "n_f": 2.5, "n_t": 101}
+#: the README's example (three times): scenario ``predict-readme``
+PREDICT_README = {
+    "physical": {"G": 35, "D_p": 7e-6, "c": 0.05, "rho_p": 2500},
+    "n_f": 2.5,
+    "t": [0, 600, 3600],
+}
 PROBE_SCENE = {"kind": "binary", "t_end": 0.05}
 #: runs of the sweep whose children ``list-parent`` pages through
 SWEEP_RUNS = 1500
@@ -483,6 +490,13 @@ def _scenarios(job_id: str, sweep_id: str | None, token: str | None) -> dict[str
     out = {
         "predict": Scenario(
             "predict", "POST", "/processes/predict/execution", {"inputs": PREDICT}, auth
+        ),
+        "predict-readme": Scenario(
+            "predict-readme",
+            "POST",
+            "/processes/predict/execution",
+            {"inputs": PREDICT_README},
+            auth,
         ),
         "status": Scenario("status", "GET", f"/jobs/{job_id}"),
         "list": Scenario("list", "GET", "/jobs?limit=10"),
