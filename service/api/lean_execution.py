@@ -103,22 +103,24 @@ class LeanExecution:
             chunks.append(message.get("body", b""))
             if not message.get("more_body", False):
                 break
-        prefer = headers.get(b"prefer")
-        execution = self._checked(process, b"".join(chunks))
-        response: Response | None = None
-        if execution is None:
-            pass
-        elif process.sync and not processes.wants_async(prefer):
-            response = self._predict(process, execution, prefer)
-        else:
-            state = self.router_app.state
-            # queued from here on: an exception is the app's 500, never a second job
-            record, _ = await processes.queue(state, process, execution, None)
-            response = processes.queued_answer(record, {}, prefer)
+        response = await self._answer(process, b"".join(chunks), headers.get(b"prefer"))
         if response is None:
             await self.app(scope, _replay(messages, receive), send)
             return
         await response(scope, receive, send)
+
+    async def _answer(
+        self, process: processes.Process, raw: bytes, prefer: str | None
+    ) -> Response | None:
+        """The route's answer to this body, or None when the route must answer it."""
+        execution = self._checked(process, raw)
+        if execution is None:
+            return None
+        if process.sync and not processes.wants_async(prefer):
+            return self._predict(process, execution, prefer)
+        # queued from here on: an exception is the app's 500, never a second job
+        record, _ = await processes.queue(self.router_app.state, process, execution, None)
+        return processes.queued_answer(record, {}, prefer)
 
     def _process(self, scope: Scope) -> processes.Process | None:
         """The available process a POST to an execution path names, else None."""

@@ -459,11 +459,14 @@ def inline_results(
     headers = {"Preference-Applied": "respond-sync"} if wants_sync(prefer) else {}
     doc = document(process, outputs, None, "", selected)
     content = None
-    if len(doc) == len(outputs):  # all of the outputs: one serialization checks and answers
+    if len(doc) == len(outputs):
+        # the document holds every output: its serialization is the finiteness check
+        # (a non-finite float is written as a NaN or Infinity token) and the answer
         content = to_json(doc, inf_nan_mode="constants")
     if content is None or b"NaN" in content or b"Infinity" in content:
+        # a selection of the outputs, or a token that may be only inside a string:
+        # every output checked (the 422 names the first bad one), then the answer
         check_finite_outputs(outputs)
-        # JSON-safe now; a non-finite float left (none is) would become null
         content = to_json(doc, inf_nan_mode="null")
     return Response(content, headers=headers, media_type="application/json")
 
