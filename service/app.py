@@ -24,7 +24,9 @@ from . import __version__, db, problems, storage
 from .api import calibrations, jobs, landing, laws, openapi, processes, sweeps
 from .api.body_limit import BodySizeLimit
 from .api.deps import store_threads
+from .api.lean_execution import LeanExecution
 from .api.methods import HeadAndOptions
+from .api.submissions import SubmissionBatcher
 from .auth import WriteGuard
 from .executors import make_executor
 from .queue import JobStore
@@ -57,6 +59,7 @@ async def lifespan(app: FastAPI):
     watcher = JobWatcher(store)
     app.state.store, app.state.executor, app.state.watcher = store, executor, watcher
     app.state.read_threads, app.state.write_thread = store_threads()
+    app.state.submissions = SubmissionBatcher(app.state.write_thread, executor)
     app.state.reconciler = reconciler
     if reconciler is not None:
         reconciler.start()
@@ -150,13 +153,16 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> Fa
     app.state.executor = None
     app.state.watcher = None
     app.state.reconciler = None
-    app.state.read_threads = app.state.write_thread = None
+    app.state.read_threads = app.state.write_thread = app.state.submissions = None
 
     problems.install(app)
     # innermost first: the token is checked after the body limit and before any route
     app.add_middleware(WriteGuard, router_app=app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
     app.add_middleware(HeadAndOptions, router_app=app)
+    # outermost: a plain synchronous predict or submission is answered before any
+    # of the above runs, or handed to them untouched (api/lean_execution.py)
+    app.add_middleware(LeanExecution, router_app=app)
     for module in (landing, processes, jobs, sweeps, laws, calibrations):
         app.include_router(module.router)
     app.include_router(report_router)

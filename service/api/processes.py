@@ -53,8 +53,9 @@ from pydantic_core import to_json
 
 from .. import html, problems
 from ..processes import PROCESSES, InputError, LimitError, Process, execute_inline
+from ..queue import JobRecord, Submission
 from . import body
-from .deps import ProcessDep, ProcessIdPath, find_process, write_in_thread
+from .deps import ProcessDep, ProcessIdPath, find_process
 from .jobs import json_bytes, require_successful, status_document
 from .links import job_href, process_links
 from .models import (
@@ -277,14 +278,14 @@ async def validated_inputs(request: Request, process: Process) -> Execution:
     more than the check), and then the references a process looks up in the
     store (fit-law's jobs, predict's stored law or calibration) in the pool.
     predict with the paper's law and its shipped calibration reads nothing
-    (:func:`_reads_nothing`) and never leaves the event loop.
+    (:func:`reads_nothing`) and never leaves the event loop.
     """
     state = request.app.state
     raw = await request.body()
     if process.id == "sweep" or len(raw) > INLINE_CHECK_BYTES:
         return await run_in_threadpool(checked_inputs, process, raw, state.settings, state.store)
     execution = checked_inputs(process, raw, state.settings, None)  # no store: no references
-    if process.references is not None and not _reads_nothing(process, execution.inputs):
+    if process.references is not None and not reads_nothing(process, execution.inputs):
         await run_in_threadpool(process.check_references, execution.model, state.store)
     return execution
 
@@ -392,31 +393,18 @@ async def execute(request: Request, process_id: ProcessIdPath):
             ]
         )
     state = request.app.state
-    settings, store, executor = state.settings, state.store, state.executor
-    base_url = str(request.base_url)
+    settings, store = state.settings, state.store
     if process.sync and not wants_async(prefer):
-        if _reads_nothing(process, execution.inputs):
+        if reads_nothing(process, execution.inputs):
             outputs = run_inline(process, execution.inputs, settings, None)
         else:
             outputs = await run_in_threadpool(
                 run_inline, process, execution.inputs, settings, store
             )
-        headers = {"Preference-Applied": "respond-sync"} if wants_sync(prefer) else {}
-        doc = document(process, outputs, None, base_url, execution.outputs)
-        # outputs are JSON-safe; non-finite floats become null as in stored results
-        return Response(
-            to_json(doc, inf_nan_mode="null"), headers=headers, media_type="application/json"
-        )
+        return inline_results(process, outputs, execution.outputs, prefer)
     sync = wants_sync(prefer) and not wants_async(prefer)  # both asked: async wins
     refusal = sync_refusal(process, execution, settings) if sync else None
-    record, created = await write_in_thread(
-        request,
-        executor.submit,
-        process.id,
-        execution.inputs,
-        idempotency_key=idempotency_key,
-        model=execution.model,
-    )
+    record, created = await queue(state, process, execution, idempotency_key)
     headers = {"Idempotent-Replayed": "true"} if not created else {}
     if sync and refusal is None:
         done = await run_in_threadpool(wait_for, store, record.id, settings.sync_timeout_seconds)
@@ -424,6 +412,7 @@ async def execute(request: Request, process_id: ProcessIdPath):
             require_successful(done)  # a failed or dismissed run: its problem (409, 410)
             headers["Preference-Applied"] = "respond-sync"
             headers["Content-Location"] = f"{job_href(record.id)}/results"
+            base_url = str(request.base_url)  # the links of its files are absolute
             return JSONResponse(
                 results_document(done, process, base_url, execution.outputs), headers=headers
             )
@@ -432,6 +421,25 @@ async def execute(request: Request, process_id: ProcessIdPath):
             f"still {record.status} after {settings.sync_timeout_seconds:g} s "
             "(the synchronous wait): follow Location"
         )
+    return queued_answer(record, headers, prefer, refusal)
+
+
+async def queue(
+    state: Any, process: Process, execution: Execution, idempotency_key: str | None
+) -> tuple[JobRecord, bool]:
+    """Queue the job of a checked execution: ``(record, created)`` once it is committed,
+    with the other submissions waiting for the write thread (:mod:`.submissions`)."""
+    submission = Submission(
+        process.id, execution.inputs, idempotency_key=idempotency_key, model=execution.model
+    )
+    return await state.submissions.submit(submission)
+
+
+def queued_answer(
+    record: JobRecord, headers: dict[str, str], prefer: str | None, refusal: str | None = None
+) -> Response:
+    """The 201 of a queued job: ``Location``, its statusInfo, and ``refusal`` (why it did
+    not run synchronously) as the message when there is one."""
     headers["Location"] = job_href(record.id)
     if wants_async(prefer):
         headers["Preference-Applied"] = "respond-async"
@@ -441,7 +449,29 @@ async def execute(request: Request, process_id: ProcessIdPath):
     return json_bytes(info, 201, headers)
 
 
-def _reads_nothing(process: Process, inputs: dict[str, Any]) -> bool:
+def inline_results(
+    process: Process, outputs: dict[str, Any], selected: list[str] | None, prefer: str | None
+) -> Response:
+    """The 200 answer of a synchronous run without a job (predict): its results
+    document, ``Preference-Applied: respond-sync`` when that was asked for.
+
+    Without a job there are no file links, hence no base URL to build."""
+    headers = {"Preference-Applied": "respond-sync"} if wants_sync(prefer) else {}
+    doc = document(process, outputs, None, "", selected)
+    content = None
+    if len(doc) == len(outputs):
+        # the document holds every output: its serialization is the finiteness check
+        # (a non-finite float is written as a NaN or Infinity token) and the answer
+        content = to_json(doc, inf_nan_mode="constants")
+    if content is None or b"NaN" in content or b"Infinity" in content:
+        # a selection of the outputs, or a token that may be only inside a string:
+        # every output checked (the 422 names the first bad one), then the answer
+        check_finite_outputs(outputs)
+        content = to_json(doc, inf_nan_mode="null")
+    return Response(content, headers=headers, media_type="application/json")
+
+
+def reads_nothing(process: Process, inputs: dict[str, Any]) -> bool:
     """A synchronous run that touches neither the database nor files.
 
     predict with the paper's law and its default (shipped) calibration, or
@@ -473,12 +503,17 @@ def wait_for(store: Any, job_id: str, timeout: float):
 
 
 def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any:
-    """A synchronous execution: the process's outputs, or a 422 naming what is wrong."""
+    """A synchronous execution: the process's outputs, or a 422 naming what is wrong
+    (their finiteness is checked by :func:`inline_results`, on its serialization)."""
     try:
         # processes return JSON-safe dicts (see processes/base.py): no jsonable_encoder pass
-        outputs = execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
+        return execute_inline(process.id, inputs, data_dir=settings.data_dir, store=store)
     except ValueError as exc:  # raised by the law for inputs it cannot evaluate
         raise problems.bad_inputs(str(exc)) from None
+
+
+def check_finite_outputs(outputs: Any) -> None:
+    """A 422 naming the first output that is not finite (JSON has no inf or NaN)."""
     where = body.non_finite(outputs)
     if where is not None:  # JSON has no inf/NaN: the law cannot be evaluated there
         field = ".".join(str(part) for part in where)
@@ -486,7 +521,6 @@ def run_inline(process: Process, inputs: dict[str, Any], settings, store) -> Any
             f"the outputs are not finite at these inputs ({field} = {_at(outputs, where)}); "
             "the law does not extend this far"
         )
-    return outputs
 
 
 def _at(value: Any, path: tuple) -> Any:
