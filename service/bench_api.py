@@ -13,7 +13,11 @@ did, so they measured themselves):
 * each at 1, 10 and 50 concurrent connections for ``--duration`` seconds,
   ``--repeat`` times (medians are printed);
 * twice: on a fresh database, then with ``--history`` jobs (default
-  100 000) bulk-inserted into it.
+  100 000) bulk-inserted into it; or, with ``--alongside``, once, with a
+  second server of the same code whose database holds the ``--history``
+  jobs, the runs of the two alternated: the two phases run minutes apart
+  under whatever else the machine does, alternated they meet the same load,
+  which is what "flat in the job history" has to be measured against.
 
 Each row gives requests/s, p50 and p99 latency (wrk's), the **server CPU
 per request** (user + system time of the server's process tree, read from
@@ -35,6 +39,7 @@ same load on a shared machine.
 
     floclab bench api [--duration 3] [--repeat 3] [--history 100000] [--json]
     floclab bench api --baseline-python ../floclab-main/.venv/bin/python
+    floclab bench api --alongside --scenarios status,list,list-parent
 
 wrk is Debian's package (``apt-get install -y wrk``); without it the
 benchmark says so and stops.
@@ -113,6 +118,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--baseline-python",
         help="also start a server with this interpreter (another version's environment) "
         "and alternate the runs of both, for a before/after under the same load",
+    )
+    parser.add_argument(
+        "--alongside",
+        action="store_true",
+        help="one phase: each started server beside a twin holding --history jobs, runs "
+        "alternated (flatness under the same load)",
     )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
@@ -592,20 +603,32 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
     servers: list[Server] = []
     try:
         targets: list[Target] = []
+        alongside = args.alongside and args.history > 0
         if args.url:
+            if alongside:
+                raise SystemExit("--alongside starts its own servers: leave out --url")
             targets.append(Target("this", args.url, args.server_pid, args.database_url))
         else:
-            if args.baseline_python:
-                servers.append(Server(workdir / "baseline", args.web_workers, args.baseline_python))
-            servers.append(Server(workdir / "this", args.web_workers))
+            versions = [("baseline", args.baseline_python)] if args.baseline_python else []
+            versions.append(("this", None))
+            names_of = []
+            for name, python in versions:
+                servers.append(Server(workdir / name, args.web_workers, python))
+                names_of.append(name)
+                if alongside:
+                    twin = f"{name}+{args.history}"
+                    servers.append(Server(workdir / twin, args.web_workers, python))
+                    names_of.append(twin)
             for server in servers:
                 server.wait_ready()
-            names_of = ["baseline", "this"] if args.baseline_python else ["this"]
             targets = [
                 Target(n, s.url, s.proc.pid, s.database_url) for n, s in zip(names_of, servers)
             ]
         for target in targets:
             _prepare(target, token, "list-parent" in names)
+        if alongside:
+            for target in targets[1::2]:
+                fill_history(target.database_url, args.history)  # type: ignore[arg-type]
         out: dict[str, Any] = {
             "targets": [{"name": t.name, "url": t.url, "pid": t.pid} for t in targets],
             "baseline_python": args.baseline_python,
@@ -616,10 +639,18 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
             "phases": [],
         }
         log(_header(len(targets) > 1))
-        log(f"-- fresh database (1 job, one {SWEEP_RUNS}-run sweep; submit adds its jobs)")
-        rows = _phase(targets, names, levels, args, token, workdir, log)
-        out["phases"].append({"history": "fresh", "rows": rows})
-        if args.history > 0 and all(t.database_url for t in targets):
+        if alongside:
+            log(
+                f"-- fresh databases (1 job, one {SWEEP_RUNS}-run sweep; submit adds its jobs) "
+                f"alongside their twins with {args.history} more jobs, runs alternated"
+            )
+            rows = _phase(targets, names, levels, args, token, workdir, log)
+            out["phases"].append({"history": f"fresh and {args.history} alongside", "rows": rows})
+        else:
+            log(f"-- fresh database (1 job, one {SWEEP_RUNS}-run sweep; submit adds its jobs)")
+            rows = _phase(targets, names, levels, args, token, workdir, log)
+            out["phases"].append({"history": "fresh", "rows": rows})
+        if not alongside and args.history > 0 and all(t.database_url for t in targets):
             for target in targets:
                 t0 = time.monotonic()
                 fill_history(target.database_url, args.history)  # type: ignore[arg-type]
@@ -646,14 +677,14 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
 
 
 def _header(named: bool = False) -> str:
-    return ("server    " if named else "") + (
+    return ("server        " if named else "") + (
         f"{'scenario':12} {'clients':>7} {'req/s':>8} {'p50 ms':>8} {'p99 ms':>8} "
         f"{'server CPU ms/req':>17} {'client ms/req':>13} {'server cores':>12} {'other cores':>11}"
     )
 
 
 def _format_row(row: dict[str, Any], named: bool = False) -> str:
-    return (f"{row['server']:9} " if named else "") + (
+    return (f"{row['server']:13} " if named else "") + (
         f"{row['scenario']:12} {row['clients']:7d} {row['requests_per_s']:8.0f} "
         f"{row['p50_ms']:8.2f} {row['p99_ms']:8.2f} {row['server_cpu_ms']:17.3f} "
         f"{row['client_cpu_ms']:13.3f} {row['server_cores']:12.2f} {row['other_cores']:11.2f}"

@@ -384,3 +384,38 @@ def test_bench_api_against_the_server(server):
         assert row["p99_ms"] >= row["p50_ms"] > 0
         assert 0 < row["server_cpu_ms"] < 1000  # read from /proc: the server did the work
     assert figures["queue_start"]["probes"] == 2 and figures["queue_start"]["median_ms"] >= 0
+
+
+def test_bench_api_alongside_measures_both_histories_in_one_phase():
+    """--alongside: the benchmark's own server and its twin holding --history
+    more jobs, both measured in one phase, their runs alternated."""
+    done = floclab(
+        "bench",
+        "api",
+        "--alongside",
+        "--history",
+        "3000",
+        "--concurrency",
+        "1",
+        "--duration",
+        "1",
+        "--repeat",
+        "1",
+        "--scenarios",
+        "status,list",
+        "--json",
+        url="http://127.0.0.1:9",  # unused: the benchmark starts its servers
+    )
+    assert done.returncode == 0, done.stderr
+    figures = json.loads(done.stdout)
+    assert [t["name"] for t in figures["targets"]] == ["this", "this+3000"]
+    assert [p["history"] for p in figures["phases"]] == ["fresh and 3000 alongside"]
+    rows = figures["phases"][0]["rows"]
+    assert [(r["scenario"], r["server"]) for r in rows] == [
+        ("status", "this"),
+        ("status", "this+3000"),
+        ("list", "this"),
+        ("list", "this+3000"),
+    ]
+    for row in rows:
+        assert row["requests"] >= 50 and 0 < row["server_cpu_ms"] < 1000
