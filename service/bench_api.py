@@ -23,8 +23,9 @@ Each row gives requests/s, p50 and p99 latency (wrk's), the **server CPU
 per request** (user + system time of the server's process tree, read from
 ``/proc`` before and after; less sensitive to other load on the machine
 than req/s), the load generator's own CPU per request, and how many cores
-the rest of the machine kept busy meanwhile (``other``), so a loaded
-machine shows.
+the rest of the machine kept busy meanwhile (``other``) and the cores the
+hypervisor gave to other guests (``stolen``, /proc/stat's steal), so a
+loaded machine, or a shared host, shows.
 
 By default the benchmark starts its own server (``floclab serve --workers
 0`` on a free loopback port with a temporary data folder, default log
@@ -162,12 +163,17 @@ def tree_cpu_seconds(root: int) -> float:
     return total / CLK_TCK
 
 
-def machine_busy_seconds() -> float:
-    """CPU seconds all cores spent busy since boot (/proc/stat, not idle or iowait)."""
+def machine_seconds() -> tuple[float, float]:
+    """CPU seconds since boot all cores spent busy (not idle, iowait or stolen)
+    and the seconds the hypervisor gave to other guests ("steal", /proc/stat).
+
+    Steal is kept apart: on a shared host it is the sign that a figure was
+    taken while a neighbour ran, and it is not work of this machine."""
     with open("/proc/stat") as fh:
-        values = [int(v) for v in fh.readline().split()[1:]]
-    idle = values[3] + (values[4] if len(values) > 4 else 0)
-    return (sum(values[:8]) - idle) / CLK_TCK
+        values = [int(v) for v in fh.readline().split()[1:]] + [0] * 8
+    idle = values[3] + values[4]
+    steal = values[7]
+    return (sum(values[:8]) - idle - steal) / CLK_TCK, steal / CLK_TCK
 
 
 # -------------------------------------------------------------------- wrk
@@ -267,12 +273,13 @@ def measure(
     wait_quiet(server_pid)
     before_server = tree_cpu_seconds(server_pid) if server_pid else 0.0
     before_client = os.times()
-    before_machine = machine_busy_seconds()
+    before_machine, before_steal = machine_seconds()
     wall0 = time.monotonic()
     figures = run_wrk(url, scenario, clients, duration, workdir)
     wall = time.monotonic() - wall0
     after_client = os.times()
-    machine = machine_busy_seconds() - before_machine
+    after_machine, after_steal = machine_seconds()
+    machine = after_machine - before_machine
     server = (tree_cpu_seconds(server_pid) - before_server) if server_pid else float("nan")
     client = (after_client.children_user - before_client.children_user) + (
         after_client.children_system - before_client.children_system
@@ -291,6 +298,7 @@ def measure(
         "client_cpu_ms": 1000 * client / n,
         "server_cores": server / wall,
         "other_cores": max(0.0, (machine - client - (server if server_pid else 0.0)) / wall),
+        "stolen_cores": (after_steal - before_steal) / wall,
     }
 
 
@@ -303,6 +311,7 @@ def _median_row(samples: list[dict[str, Any]]) -> dict[str, Any]:
         "client_cpu_ms",
         "server_cores",
         "other_cores",
+        "stolen_cores",
     ]
     row = {k: statistics.median(s[k] for s in samples) for k in keys}
     row["clients"] = samples[0]["clients"]
@@ -658,7 +667,7 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
                 log(f"-- {target.name}: {args.history} more jobs stored (bulk insert {took:.1f} s)")
             rows = _phase(targets, names, levels, args, token, workdir, log)
             out["phases"].append({"history": args.history, "rows": rows})
-        elif args.history > 0:
+        elif not alongside and args.history > 0:
             log("-- history phase skipped: give --database-url of the running service")
         out["queue_start"] = queue_start(targets[-1].url, args.probes) if args.url else None
         if out["queue_start"]:
@@ -677,17 +686,19 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
 
 
 def _header(named: bool = False) -> str:
-    return ("server        " if named else "") + (
+    return (f"{'server':15} " if named else "") + (
         f"{'scenario':12} {'clients':>7} {'req/s':>8} {'p50 ms':>8} {'p99 ms':>8} "
-        f"{'server CPU ms/req':>17} {'client ms/req':>13} {'server cores':>12} {'other cores':>11}"
+        f"{'server CPU ms/req':>17} {'client ms/req':>13} {'server cores':>12} "
+        f"{'other cores':>11} {'stolen':>6}"
     )
 
 
 def _format_row(row: dict[str, Any], named: bool = False) -> str:
-    return (f"{row['server']:13} " if named else "") + (
+    return (f"{row['server']:15} " if named else "") + (
         f"{row['scenario']:12} {row['clients']:7d} {row['requests_per_s']:8.0f} "
         f"{row['p50_ms']:8.2f} {row['p99_ms']:8.2f} {row['server_cpu_ms']:17.3f} "
-        f"{row['client_cpu_ms']:13.3f} {row['server_cores']:12.2f} {row['other_cores']:11.2f}"
+        f"{row['client_cpu_ms']:13.3f} {row['server_cores']:12.2f} {row['other_cores']:11.2f} "
+        f"{row['stolen_cores']:6.2f}"
     )
 
 

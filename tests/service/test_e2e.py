@@ -383,6 +383,7 @@ def test_bench_api_against_the_server(server):
         assert row["requests"] >= 50 and row["requests_per_s"] > 0
         assert row["p99_ms"] >= row["p50_ms"] > 0
         assert 0 < row["server_cpu_ms"] < 1000  # read from /proc: the server did the work
+        assert 0 <= row["stolen_cores"] <= os.cpu_count()  # /proc/stat's steal, per wall second
     assert figures["queue_start"]["probes"] == 2 and figures["queue_start"]["median_ms"] >= 0
 
 
