@@ -29,6 +29,10 @@ BENCHES = {
         "floclab.service.bench_api",
         "server CPU per request, req/s and latency of the API under wrk (empty and 100 000 jobs)",
     ),
+    "flatness": (
+        "floclab.service.bench_flatness",
+        "the API's reads in process: CPU per request with a small and a 100 000-job history",
+    ),
     "dask": ("floclab.service.bench_dask", "sweep throughput and overheads: Dask against local"),
 }
 
