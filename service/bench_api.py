@@ -178,6 +178,7 @@ def machine_seconds() -> tuple[float, float]:
 
 # -------------------------------------------------------------------- wrk
 _UNITS = {"us": 1e-3, "ms": 1.0, "s": 1e3, "m": 60e3}
+_BYTES = {"B": 1, "KB": 1024, "MB": 1024**2, "GB": 1024**3, "TB": 1024**4}
 
 
 def _ms(text: str) -> float:
@@ -189,7 +190,7 @@ def _ms(text: str) -> float:
 
 def parse_wrk(output: str) -> dict[str, float]:
     """requests, req/s, p50/p99 (ms) and errors from ``wrk --latency`` output."""
-    requests = re.search(r"(\d+) requests in", output)
+    requests = re.search(r"(\d+) requests in [^,]+, ([\d.]+)([KMGT]?B) read", output)
     rate = re.search(r"Requests/sec:\s+([\d.]+)", output)
     if not requests or not rate:
         raise RuntimeError(f"wrk gave no summary:\n{output}")
@@ -201,6 +202,11 @@ def parse_wrk(output: str) -> dict[str, float]:
     return {
         "requests": int(requests.group(1)),
         "requests_per_s": float(rate.group(1)),
+        # what the server sent per request (headers included; wrk rounds the total to
+        # 3 digits): two servers compared should send the same answer
+        "bytes_per_request": float(requests.group(2))
+        * _BYTES[requests.group(3)]
+        / max(1, int(requests.group(1))),
         "p50_ms": _ms(pct["50"]),
         "p99_ms": _ms(pct["99"]),
         "errors": (int(bad.group(1)) if bad else 0)
@@ -312,6 +318,7 @@ def _median_row(samples: list[dict[str, Any]]) -> dict[str, Any]:
         "server_cores",
         "other_cores",
         "stolen_cores",
+        "bytes_per_request",
     ]
     row = {k: statistics.median(s[k] for s in samples) for k in keys}
     row["clients"] = samples[0]["clients"]
@@ -321,8 +328,14 @@ def _median_row(samples: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------- history
-def fill_history(database_url: str, n: int, *, sweep_runs: int = 0) -> str | None:
+def fill_history(
+    database_url: str, n: int, *, sweep_runs: int = 0, older: bool = False
+) -> str | None:
     """Insert ``n`` finished jobs (older than any live one) in one transaction.
+
+    A minute apart from 400 days ago on; ``older``: ending there instead, so
+    that they lie behind what an earlier call filled (the history behind the
+    service's latest work: a twin's newest jobs are then its sibling's).
 
     The rows look like a working service's: mostly successful simulate jobs
     with inputs and a summary output, some failed, a few fit-law and sweep
@@ -336,6 +349,8 @@ def fill_history(database_url: str, n: int, *, sweep_runs: int = 0) -> str | Non
 
     engine = db.make_engine(database_url)
     start = dt.datetime.now(dt.UTC) - dt.timedelta(days=400)
+    if older:
+        start -= dt.timedelta(seconds=60 * (n + 1))
     parent_id = str(uuid.uuid4()) if sweep_runs else None
     rows: list[dict[str, Any]] = []
 
@@ -581,11 +596,31 @@ def _phase(
                             workdir,
                         )
                     )
+            level_rows = []
             for target in targets:
                 row = {"scenario": name, "server": target.name, **_median_row(samples[target.name])}
-                rows.append(row)
+                level_rows.append(row)
                 log(_format_row(row, len(targets) > 1))
+            for warning in unlike_answers(level_rows):
+                log(f"-- {name} at {clients}: {warning}")
+            rows += level_rows
     return rows
+
+
+def unlike_answers(rows: list[dict[str, Any]], tolerance: float = 0.05) -> list[str]:
+    """Servers of the same code (a name and its ``+history`` twin) whose answers
+    differ in size by more than ``tolerance``: their CPU figures do not compare
+    the same work (a list of one job against a page of ten)."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault(row["server"].split("+")[0], []).append(row)
+    out = []
+    for group in groups.values():
+        sizes = [r["bytes_per_request"] for r in group]
+        if len(group) > 1 and max(sizes) > (1 + tolerance) * min(sizes):
+            shown = ", ".join(f"{r['server']} {r['bytes_per_request']:.0f} B" for r in group)
+            out.append(f"answers of different sizes ({shown}): not like for like")
+    return out
 
 
 def _prepare(target: Target, token: str | None, with_sweep: bool) -> None:
@@ -634,10 +669,14 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
                 Target(n, s.url, s.proc.pid, s.database_url) for n, s in zip(names_of, servers)
             ]
         for target in targets:
-            _prepare(target, token, "list-parent" in names)
+            # the benchmark's own databases always hold the sweep, so that each
+            # list answers a full page on both the fresh one and its twin (a list
+            # of the one live job is cheaper for that reason alone); a running
+            # service gets the sweep only when list-parent asks for it
+            _prepare(target, token, "list-parent" in names or not args.url)
         if alongside:
             for target in targets[1::2]:
-                fill_history(target.database_url, args.history)  # type: ignore[arg-type]
+                fill_history(target.database_url, args.history, older=True)  # type: ignore[arg-type]
         out: dict[str, Any] = {
             "targets": [{"name": t.name, "url": t.url, "pid": t.pid} for t in targets],
             "baseline_python": args.baseline_python,
@@ -662,7 +701,7 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
         if not alongside and args.history > 0 and all(t.database_url for t in targets):
             for target in targets:
                 t0 = time.monotonic()
-                fill_history(target.database_url, args.history)  # type: ignore[arg-type]
+                fill_history(target.database_url, args.history, older=True)  # type: ignore[arg-type]
                 took = time.monotonic() - t0
                 log(f"-- {target.name}: {args.history} more jobs stored (bulk insert {took:.1f} s)")
             rows = _phase(targets, names, levels, args, token, workdir, log)

@@ -10,9 +10,10 @@ application is called directly, without a socket:
 
 * two apps of this code (:func:`floclab.service.app.create_app`, no job
   workers), each on its own SQLite file: **small** holds a live job, a
-  1 500-run sweep and ``--small`` (1 000) finished jobs (some failed, a few laws
-  fits and sweeps: :func:`.bench_api.fill_history`), **large** the same
-  and ``--history`` (default 100 000) more;
+  1 500-run sweep and ``--small`` (1 000) finished jobs (some failed, a few
+  law fits and sweeps: :func:`.bench_api.fill_history`), **large** the same
+  and ``--history`` (default 100 000) older ones, so that the newest jobs,
+  which the lists show, are the same on both;
 * each scenario's GET runs in blocks of ``--block`` requests, one block on
   one app then one on the other (``--rounds`` times), so that both meet
   the same load; the CPU time of the process (all its threads: the read
@@ -182,7 +183,7 @@ async def measure(args: argparse.Namespace, workdir: Path, log=print) -> dict[st
             fill_history(url, args.small)
             if name == "large" and args.history > 0:
                 t0 = time.monotonic()
-                fill_history(url, args.history)
+                fill_history(url, args.history, older=True)
                 log(f"-- large: {args.history} more jobs stored ({time.monotonic() - t0:.1f} s)")
             app = create_app(settings)
             await stack.enter_async_context(app.router.lifespan_context(app))

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import pytest
 from floclab.engine.calibrate import lab_series_path
+from floclab.service import bench_api
 from floclab.service.client import ApiError, Client
 
 pytestmark = pytest.mark.slow
@@ -420,3 +421,10 @@ def test_bench_api_alongside_measures_both_histories_in_one_phase():
     ]
     for row in rows:
         assert row["requests"] >= 50 and 0 < row["server_cpu_ms"] < 1000
+    # like for like: both servers hold the sweep, so the list is a page of ten on both
+    # (without it the fresh server's list is its one live job: a third of the bytes)
+    sizes = {r["server"]: r["bytes_per_request"] for r in rows if r["scenario"] == "list"}
+    assert sizes["this"] > 2000 and abs(sizes["this+3000"] / sizes["this"] - 1) < 0.05, sizes
+    assert bench_api.unlike_answers([r for r in rows if r["scenario"] == "list"]) == []
+    unlike = [{"server": "this", "bytes_per_request": 900.0}, {**rows[2], "server": "this+9"}]
+    assert "not like for like" in bench_api.unlike_answers(unlike)[0]

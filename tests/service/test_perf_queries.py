@@ -287,7 +287,10 @@ Requests/sec:   1506.70
     assert figures == {
         "requests": 4521,
         "requests_per_s": 1506.7,
+        "bytes_per_request": pytest.approx(1.10 * 1024**2 / 4521),
         "p50_ms": 12.5,
         "p99_ms": 1200.0,
         "errors": 3,
     }
+    small = out.replace("1.10MB read", "812.00B read")
+    assert parse_wrk(small)["bytes_per_request"] == pytest.approx(812 / 4521)
