@@ -687,27 +687,31 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
             "phases": [],
         }
         log(_header(len(targets) > 1))
+        fresh = f"1 job, one {SWEEP_RUNS}-run sweep; submit adds its jobs"
         if alongside:
             log(
-                f"-- fresh databases (1 job, one {SWEEP_RUNS}-run sweep; submit adds its jobs) "
-                f"alongside their twins with {args.history} more jobs, runs alternated"
+                f"-- fresh databases ({fresh}) alongside their twins with {args.history} "
+                "more jobs, runs alternated"
             )
-            rows = _phase(targets, names, levels, args, token, workdir, log)
-            out["phases"].append({"history": f"fresh and {args.history} alongside", "rows": rows})
+            history: str | int = f"fresh and {args.history} alongside"
         else:
-            log(f"-- fresh database (1 job, one {SWEEP_RUNS}-run sweep; submit adds its jobs)")
-            rows = _phase(targets, names, levels, args, token, workdir, log)
-            out["phases"].append({"history": "fresh", "rows": rows})
-        if not alongside and args.history > 0 and all(t.database_url for t in targets):
-            for target in targets:
-                t0 = time.monotonic()
-                fill_history(target.database_url, args.history, older=True)  # type: ignore[arg-type]
-                took = time.monotonic() - t0
-                log(f"-- {target.name}: {args.history} more jobs stored (bulk insert {took:.1f} s)")
-            rows = _phase(targets, names, levels, args, token, workdir, log)
-            out["phases"].append({"history": args.history, "rows": rows})
-        elif not alongside and args.history > 0:
-            log("-- history phase skipped: give --database-url of the running service")
+            log(f"-- fresh database ({fresh})")
+            history = "fresh"
+        rows = _phase(targets, names, levels, args, token, workdir, log)
+        out["phases"].append({"history": history, "rows": rows})
+        if not alongside and args.history > 0:
+            if all(t.database_url for t in targets):
+                for target in targets:
+                    t0 = time.monotonic()
+                    fill_history(target.database_url, args.history, older=True)  # type: ignore[arg-type]
+                    took = time.monotonic() - t0
+                    log(
+                        f"-- {target.name}: {args.history} more jobs stored (bulk insert {took:.1f} s)"
+                    )
+                rows = _phase(targets, names, levels, args, token, workdir, log)
+                out["phases"].append({"history": args.history, "rows": rows})
+            else:
+                log("-- history phase skipped: give --database-url of the running service")
         out["queue_start"] = queue_start(targets[-1].url, args.probes) if args.url else None
         if out["queue_start"]:
             q = out["queue_start"]

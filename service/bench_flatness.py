@@ -78,35 +78,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
-def _scope(path_and_query: str) -> dict[str, Any]:
+def _scope(path_and_query: str, method: str, headers: list[tuple[bytes, bytes]]) -> dict:
     path, _, query = path_and_query.partition("?")
     return {
         "type": "http",
         "asgi": {"version": "3.0"},
         "http_version": "1.1",
-        "method": "GET",
+        "method": method,
         "scheme": "http",
         "path": path,
         "raw_path": path.encode(),
         "query_string": query.encode(),
         "root_path": "",
-        "headers": [(b"host", b"127.0.0.1")],
+        "headers": [(b"host", b"127.0.0.1"), *headers],
         "client": ("127.0.0.1", 50000),
         "server": ("127.0.0.1", 80),
     }
 
 
-async def call(app, path: str) -> tuple[int, bytes]:
-    """One GET through the ASGI app: (status, body)."""
+async def call(
+    app, path: str, *, method: str = "GET", body: bytes = b"", headers=()
+) -> tuple[int, bytes]:
+    """One request through the ASGI app, without a socket: (status, body)."""
     sent: list[dict] = []
 
     async def receive() -> dict:
-        return {"type": "http.request", "body": b"", "more_body": False}
+        return {"type": "http.request", "body": body, "more_body": False}
 
     async def send(message: dict) -> None:
         sent.append(message)
 
-    await app(_scope(path), receive, send)
+    await app(_scope(path, method, list(headers)), receive, send)
     status = next(m["status"] for m in sent if m["type"] == "http.response.start")
     return status, b"".join(m.get("body", b"") for m in sent if m["type"] == "http.response.body")
 
@@ -143,25 +145,16 @@ def _settings(folder: Path):
 async def _submit(app) -> str:
     """A live (queued) job through the app's own execution route; its id."""
     body = json.dumps({"inputs": PROBE_SCENE}).encode()
-    scope = _scope("/processes/simulate/execution") | {
-        "method": "POST",
-        "headers": [
-            (b"host", b"127.0.0.1"),
-            (b"content-type", b"application/json"),
-            (b"content-length", str(len(body)).encode()),
-            (b"prefer", b"respond-async"),
-        ],
-    }
-    sent: list[dict] = []
-
-    async def receive() -> dict:
-        return {"type": "http.request", "body": body, "more_body": False}
-
-    async def send(message: dict) -> None:
-        sent.append(message)
-
-    await app(scope, receive, send)
-    answer = b"".join(m.get("body", b"") for m in sent if m["type"] == "http.response.body")
+    headers = [
+        (b"content-type", b"application/json"),
+        (b"content-length", str(len(body)).encode()),
+        (b"prefer", b"respond-async"),
+    ]
+    status, answer = await call(
+        app, "/processes/simulate/execution", method="POST", body=body, headers=headers
+    )
+    if status != 201:
+        raise RuntimeError(f"submitting the live job: {status} {answer[:200]!r}")
     return json.loads(answer)["jobID"]
 
 
