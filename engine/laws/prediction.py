@@ -8,6 +8,7 @@ returns a JSON-safe dict.
 from __future__ import annotations
 
 import math
+import sys
 from typing import Literal
 
 import numpy as np
@@ -126,6 +127,9 @@ class PredictRequest(BaseModel):
         return self.calibration is None and self.a1 is None and self.a2 is None
 
 
+#: log of the largest float: a floc count beyond it cannot be represented
+_LOG_FLOAT_MAX = math.log(sys.float_info.max)
+
 #: ``calibration`` value for the uncalibrated law (a1 = a2 = 1)
 NO_CALIBRATION = "none"
 
@@ -243,6 +247,12 @@ def predict(
     logs = _log_inputs(**inputs)  # once for both parts of the law (n_max, b_coefficient)
     nmax = float(_n_max_logs(logs, cap, a1, law))
     b = float(_b_logs(logs, inputs["St"], a2, law))
+    if request.D_0 is not None and request.n_f * math.log(request.D_0 / D_p) > _LOG_FLOAT_MAX:
+        # (D_0 / D_p) ** n_f would overflow: an initial floc of over 1e308 particles
+        raise ValueError(
+            f"D_0={request.D_0} is too large for D_p={D_p}: an initial floc of "
+            f"(D_0/D_p)**n_f > 1e308 primary particles"
+        )
     n_int = 1.0 if request.D_0 is None else (request.D_0 / D_p) ** request.n_f
     if n_int < 1.0:
         raise ValueError(f"D_0={request.D_0} is smaller than the primary particle D_p={D_p}")

@@ -253,6 +253,15 @@ def test_predict_validation_names_fields(body, field):
     assert field in str(err.value)
 
 
+def test_predict_refuses_an_initial_floc_beyond_a_float():
+    """D_0 = 1e160 m over D_p = 5 um at n_f = 2 is over 1e308 particles: a
+    clear error, not an OverflowError (found by the lean-path fuzz test)."""
+    with pytest.raises(ValueError, match="D_0=.* is too large"):
+        laws.predict({"physical": TRAN, "D_0": 1e160, "t": [0.0]})
+    out = laws.predict({"physical": TRAN, "D_0": 1e-3, "t": [0.0]})  # large, representable
+    assert out["N_int"] == pytest.approx((1e-3 / TRAN["D_p"]) ** 2.0)
+
+
 def test_predict_needs_exactly_one_input_kind():
     with pytest.raises(ValidationError, match="exactly one"):
         laws.PredictRequest.model_validate({"physical": TRAN, "dimensionless": P})

@@ -208,6 +208,12 @@ def test_bad_predict_and_sweep_inputs(client, unchanged):
         json={"inputs": {"base": {"N": 400, "t_end": 1}, "grid": {"D": [0.1]}}},
     )
     assert "sweep point 0" in assert_problem(r, 422)["detail"]
+    # an initial floc beyond a float's range is an input error, not a 500 (OverflowError)
+    physical = {"G": 35, "D_p": 7e-6, "c": 0.05}
+    r = client.post(
+        "/processes/predict/execution", json={"inputs": {"physical": physical, "D_0": 1e160}}
+    )
+    assert "D_0=1e+160 is too large" in assert_problem(r, 422)["detail"]
 
 
 @pytest.mark.parametrize(
