@@ -14,7 +14,6 @@ import re
 from pathlib import Path
 
 import pytest
-
 from floclab.service.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[2]
