@@ -70,11 +70,13 @@ def cold_compile_seconds() -> float:
 
 def run(repeat: int = 3, quick: bool = False, cold_compile: bool = True) -> dict:
     """Measure and return the figures (see module docstring)."""
+    from . import hostspeed
     from .runner import warm_up
     from .scene import Scene
 
     cold = cold_compile_seconds() if cold_compile else None
     compile_s = warm_up()
+    probe_start = hostspeed.probe_ms()
     out: dict = {
         "machine": {
             "python": platform.python_version(),
@@ -114,6 +116,7 @@ def run(repeat: int = 3, quick: bool = False, cold_compile: bool = True) -> dict
         "median_wall_seconds": statistics.median(walls),
         "particle_steps_per_second": paper.n_particles * stats["steps"] / statistics.median(walls),
     }
+    out["probe_ms"] = [probe_start, hostspeed.probe_ms()]
     return out
 
 
@@ -184,6 +187,10 @@ def format_table(res: dict) -> str:
         f"{p['scene']['t_end']:g}): {p['median_wall_seconds']:.2f} s wall, "
         f"{p['particle_steps_per_second'] / 1e6:.2f} M particle-steps/s"
     )
+    if "probe_ms" in res:
+        from .hostspeed import describe
+
+        lines.append(describe(*res["probe_ms"]))
     return "\n".join(lines)
 
 

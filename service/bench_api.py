@@ -67,6 +67,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from floclab.engine import hostspeed
 
 from .client import Client, default_token
 
@@ -682,6 +683,7 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
             "baseline_python": args.baseline_python,
             "cores": os.cpu_count(),
             "loadavg_start": open("/proc/loadavg").read().split()[:3],
+            "probe_ms_start": hostspeed.probe_ms(),
             "duration_s": args.duration,
             "repeat": args.repeat,
             "phases": [],
@@ -721,6 +723,7 @@ def run(args: argparse.Namespace, log=print) -> dict[str, Any]:
                 f"(seen by the client after {q['client_median_ms']:.0f} ms)"
             )
         out["loadavg_end"] = open("/proc/loadavg").read().split()[:3]
+        out["probe_ms_end"] = hostspeed.probe_ms()
         return out
     finally:
         for server in servers:
@@ -758,4 +761,5 @@ def main(args: argparse.Namespace) -> int:
         f"{' '.join(figures['loadavg_end'])} at the end; medians of {figures['repeat']} runs "
         f"of {figures['duration_s']:g} s"
     )
+    print(hostspeed.describe(figures["probe_ms_start"], figures["probe_ms_end"]))
     return 0

@@ -21,3 +21,15 @@ def test_isolated_share_counts_particles_without_a_partner_in_range():
     )
     result = SimpleNamespace(scene=scene, positions=frames)
     assert isolated_share(result) == pytest.approx((1 + 3) / 6)
+
+
+def test_host_speed_probe_times_its_loop_in_cpu():
+    from floclab.engine import hostspeed
+
+    short = hostspeed.probe_ms(repeat=3, iterations=100_000)
+    long = hostspeed.probe_ms(repeat=3, iterations=2_000_000)
+    # 20 times the work: even a core slowed two-fold between the two keeps them apart
+    assert 0 < short < long / 4
+    with pytest.raises(ValueError):
+        hostspeed.probe_ms(repeat=0)
+    assert "3 ms at start, 4 ms at the end" in hostspeed.describe(3.2, 4.4)

@@ -386,6 +386,7 @@ def test_bench_api_against_the_server(server):
         assert 0 < row["server_cpu_ms"] < 1000  # read from /proc: the server did the work
         assert 0 <= row["stolen_cores"] <= os.cpu_count()  # /proc/stat's steal, per wall second
     assert figures["queue_start"]["probes"] == 2 and figures["queue_start"]["median_ms"] >= 0
+    assert figures["probe_ms_start"] > 0 and figures["probe_ms_end"] > 0  # the host's speed
 
 
 def test_bench_api_alongside_measures_both_histories_in_one_phase():

@@ -1,0 +1,49 @@
+"""How fast this core is right now: a fixed pure-Python loop, timed in CPU.
+
+The benchmarks print it next to their figures because on a shared virtual
+machine the same core runs the same code up to twice as slowly from one
+minute to the next (a busy neighbour on the physical core, the hypervisor's
+scheduling), without any steal time showing: measured here, the loop took
+60-70 ms of CPU in quiet spells and 100-120 ms in busy ones. A figure is
+comparable with another taken at a similar probe; a before/after ratio
+measured in one run (alternated) needs no correction.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+#: additions in one probe
+PROBE_ITERATIONS = 2_000_000
+
+
+def _loop(n: int) -> int:
+    s = 0
+    for i in range(n):
+        s += i
+    return s
+
+
+def probe_ms(repeat: int = 5, iterations: int = PROBE_ITERATIONS) -> float:
+    """Median CPU milliseconds of ``repeat`` runs of the fixed loop."""
+    if repeat < 1 or iterations < 1:
+        raise ValueError("repeat and iterations must be at least 1")
+    times = []
+    for _ in range(repeat):
+        t0 = time.process_time()
+        if _loop(iterations) != iterations * (iterations - 1) // 2:
+            raise AssertionError("the probe loop summed wrongly")
+        times.append((time.process_time() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def describe(start_ms: float, end_ms: float | None = None) -> str:
+    """One line for a benchmark's footer."""
+    span = f"{start_ms:.0f} ms at start" + (
+        f", {end_ms:.0f} ms at the end" if end_ms is not None else ""
+    )
+    return (
+        f"host speed probe ({PROBE_ITERATIONS // 1_000_000} M Python additions, CPU, "
+        f"median of 5; lower is faster): {span}"
+    )
