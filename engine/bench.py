@@ -14,6 +14,11 @@ friction, lubrication, cohesion, drag, gravity where W > 0):
 spent on particles with no partner in contact or lubrication range (the
 case for stepping such particles more coarsely).
 
+The table ends with the host speed probe (:mod:`.hostspeed`) at the start
+and the end: on a shared machine the same core's speed moves by up to a
+factor of two, so absolute figures are comparable between runs with
+similar probes.
+
 The shorter runs start from the random initial state, where flocs have not
 formed yet: pair work grows as flocs form, so the complete paper run is the
 honest figure for N = 50.
