@@ -67,6 +67,13 @@ TC_OVER_D_DENSE = 0.05
 TC_FULL_D = 0.1
 TC_DENSE_D = 0.04
 SUBSTEPS = 6
+#: a default dt stays within this fraction of the explicit tangential
+#: lubrication's stability limit (Scene.explicit_stability_limit, itself a
+#: quarter of where the scheme goes unstable): for accuracy, not stability.
+#: At St = 0.01 (D = 0.1, 60 seeds against the reference, paired) N_f,min
+#: was 0.47 +- 0.10 flocs low at dt = 0.92 of the limit (6 steps),
+#: 0.25 +- 0.13 at 0.46 (12 steps) and 0.15 +- 0.12 at 0.23 (docs/numerics.md)
+LUB_ACCURACY = 0.5
 #: the peak overlap (in D) the default T_c is chosen to stay under
 PEAK_OVERLAP = 0.02
 #: a default dt divides this time (and so the default output intervals)
@@ -141,7 +148,8 @@ def default_numerics(
     drives impacts at up to 2/pi (twice its largest speed), cohesion at up to
     v_contact, so the peak stays below PEAK_OVERLAP = 0.02 D (40 % of the
     failure bound). SUBSTEPS steps per collision, raised to ceil(T_c /
-    dt_limit) where the explicit tangential lubrication needs a smaller dt.
+    (LUB_ACCURACY dt_limit)) where the explicit tangential lubrication needs a
+    smaller dt to be accurate (inside Table 1: St below ~0.018 at D = 0.1).
     A default T_c is rounded down so that dt divides SAMPLE_QUANTUM = 0.01:
     frames then land on their nominal times and the last one on t_end.
     Why: `floclab bench accuracy` found no bias of N_f,min, b or t_char
@@ -154,7 +162,11 @@ def default_numerics(
         v = max(2.0 / math.pi, v_contact)
         tc = min(tc_ceiling(D), PEAK_OVERLAP / (0.34 * v)) * D
     if substeps is None:
-        need = math.ceil(tc / dt_limit * (1 + 1e-12)) if math.isfinite(dt_limit) else 1
+        need = (
+            math.ceil(tc / (LUB_ACCURACY * dt_limit) * (1 + 1e-12))
+            if math.isfinite(dt_limit)
+            else 1
+        )
         substeps = max(SUBSTEPS, need)
     if T_c is None:
         tc = SAMPLE_QUANTUM * substeps / math.ceil(SAMPLE_QUANTUM * substeps / tc - 1e-9)

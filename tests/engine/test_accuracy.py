@@ -24,6 +24,7 @@ import pytest
 from floclab.engine import Scene, simulate
 from floclab.engine.analysis import fit_nf
 from floclab.engine.scene import (
+    LUB_ACCURACY,
     PEAK_OVERLAP,
     SAMPLE_QUANTUM,
     SUBSTEPS,
@@ -125,10 +126,19 @@ def test_explicit_numerics_override_the_rule():
 
 
 def test_steps_rise_where_the_explicit_lubrication_needs_it():
-    """Below St ~ 0.01 at D = 0.1 the tangential lubrication limit, not the
-    collision, sets dt: the default raises the steps instead of refusing."""
+    """At low St the tangential lubrication, not the collision, sets dt: the
+    default keeps dt within LUB_ACCURACY of its stability limit (the study's
+    bias of N_f,min at St = 0.01 halved from 6 to 12 steps) and raises the
+    steps instead of refusing the scene."""
     s = Scene(N=50, St=0.001)
     assert s.steps_per_collision > SUBSTEPS
-    assert s.time_step <= s.explicit_stability_limit
+    assert s.time_step <= LUB_ACCURACY * s.explicit_stability_limit
     tc, sub = default_numerics(0.1, 0.0, 1e-4)
-    assert sub > SUBSTEPS and tc / sub <= 1e-4
+    assert sub > SUBSTEPS and tc / sub <= LUB_ACCURACY * 1e-4
+    # the corner of Table 1: T_c = 0.075 D and 12 steps, dt 0.46 of the limit
+    corner = Scene(N=50, St=0.01, Co=2.5e-3)
+    assert corner.contact_time == pytest.approx(TC_OVER_D * 0.1)
+    assert corner.steps_per_collision == 12
+    assert 0.4 < corner.time_step / corner.explicit_stability_limit <= LUB_ACCURACY
+    # from St ~ 0.02 up the collision sets dt again
+    assert Scene(N=50, St=0.02).steps_per_collision == SUBSTEPS
