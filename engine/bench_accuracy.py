@@ -82,9 +82,14 @@ T_END = 200.0
 
 # ------------------------------------------------------------------ runs
 def default_setting(case: str) -> tuple[float, int]:
-    """(T_c / D, substeps) of the engine's default rule at a case's D (the
-    cases' cohesion is weak enough that the overlap rule does not bind)."""
-    return round(tc_ceiling(CASES[case]["D"]), 6), SUBSTEPS
+    """(T_c / D, substeps) of the engine's default rule for a case: the
+    Scene's own resolved numerics (tc_ceiling(D) D at these cases, whose
+    cohesion is too weak for the overlap rule to bind; more steps where the
+    explicit lubrication's accuracy margin needs them, St = 0.01)."""
+    from .scene import Scene
+
+    scene = Scene(**CASES[case])
+    return round(scene.contact_time / scene.D, 6), scene.steps_per_collision
 
 
 def scene_fields(case: str, tc_over_d: float, substeps: int, seed: int, t_end: float) -> dict:
@@ -498,9 +503,13 @@ def format_setting(
     agg = aggregate(records, t_end)
     cmp_ = compare(agg)
     title = (
-        "the default rule (T_c/D = tc_ceiling(D): "
-        + ", ".join(f"{c} {default_setting(c)[0]:g}" for c in CASES if "N" not in CASES[c])
-        + f", else {DEFAULT[0]:g}; {DEFAULT[1]} steps)"
+        "the default rule (each case's T_c/D:steps as the Scene resolves them: "
+        + ", ".join(
+            f"{c} {default_setting(c)[0]:g}:{default_setting(c)[1]}"
+            for c in CASES
+            if default_setting(c) != DEFAULT
+        )
+        + f", else {DEFAULT[0]:g}:{DEFAULT[1]})"
         if setting is None
         else f"T_c/D = {setting[0]:g}, {setting[1]} steps per collision"
     )
@@ -592,7 +601,7 @@ def plot(records: list[dict], path: Path, t_end: float = T_END) -> None:
     axes[0].legend(fontsize=6)
     fig.suptitle(
         f"work-precision, t_end={t_end:g}, labels T_c/D / substeps; reference "
-        f"{REFERENCE[0]} / {REFERENCE[1]}; star: the default (tc_ceiling(D) / {DEFAULT[1]}), "
+        f"{REFERENCE[0]} / {REFERENCE[1]}; star: each case's default, "
         f"square: the old default {OLD_DEFAULT[0]} / {OLD_DEFAULT[1]}",
         fontsize=9,
     )

@@ -63,7 +63,7 @@ TABLE1_RANGES: dict[str, tuple[float, float]] = {
 #: TC_OVER_D at D >= TC_FULL_D, falling linearly to TC_OVER_D_DENSE at
 #: D <= TC_DENSE_D (see tc_ceiling)
 TC_OVER_D = 0.075
-TC_OVER_D_DENSE = 0.05
+TC_OVER_D_DENSE = 0.04
 TC_FULL_D = 0.1
 TC_DENSE_D = 0.04
 SUBSTEPS = 6
@@ -108,17 +108,16 @@ def bond_distance(D: float) -> float:
 def tc_ceiling(D: float) -> float:
     """The default T_c's ceiling as a fraction of D (before the overlap rule).
 
-    0.075 at D >= 0.1, falling linearly to 0.05 at D = 0.04 and constant
+    0.075 at D >= 0.1, falling linearly to 0.04 at D = 0.04 and constant
     below. Why: at the dense corner of Table 1 (D = 0.04, phi = 0.09, 430
-    particles) N_f,min rises steadily with T_c (+2.4 flocs per unit of
-    T_c / D over the corner's 70 runs) and sits 1.9 standard errors above
-    the reference at 0.075 D; at 0.05 D it is 1.4 standard errors above
-    (+0.30 +- 0.21), at 0.04 D 0.8: 0.05 halves the bias of 0.075 for 1.28
-    times the campaign's cost, and the study cannot tell 0.05 from 0.04
-    (docs/numerics.md, where "bias below the standard error" is stated as not
-    demonstrated at this corner). The study measured D = 0.1 and D = 0.04
-    only: in between the ceiling is interpolated, and below 0.04 (outside
-    Table 1) it is not lowered further, an extrapolation it does not cover.
+    particles), against the reference (0.02 D, 20 steps) on 30 seeds each,
+    N_f,min sat +0.23 +- 0.10 flocs high at 0.05 D (1.2 standard errors of
+    a 5-seed campaign point) and +0.02 +- 0.09 at 0.04 D (0.1 of one), with
+    b and t_char unbiased at both; 0.04 costs the campaign 1.15 times the
+    particle-steps of 0.05 (docs/numerics.md). The study measured D = 0.1
+    and D = 0.04 only: in between the ceiling is interpolated, and below
+    0.04 (outside Table 1) it is not lowered further, an extrapolation it
+    does not cover.
     """
     if D >= TC_FULL_D:
         return TC_OVER_D
@@ -143,7 +142,7 @@ def default_numerics(
     T_c, substeps: what the user gave, kept as given.
 
     T_c = min(a(D), PEAK_OVERLAP / (0.34 v)) D, v = max(2/pi, v_contact), with
-    a(D) = tc_ceiling(D) (0.075 at D >= 0.1, down to 0.05 at D = 0.04):
+    a(D) = tc_ceiling(D) (0.075 at D >= 0.1, down to 0.04 at D = 0.04):
     an impact at speed v peaks at an overlap of about 0.34 v T_c, the flow
     drives impacts at up to 2/pi (twice its largest speed), cohesion at up to
     v_contact, so the peak stays below PEAK_OVERLAP = 0.02 D (40 % of the

@@ -86,7 +86,8 @@ def test_fast_cohesive_impacts_get_a_shorter_contact():
     assert s.contact_time > 0.9 * PEAK_OVERLAP * s.D / (0.34 * v)  # rounded down by < 10 %
     # weak cohesion: the flow's impacts (2/pi) leave the ceiling of D = 0.04
     weak = Scene(D=0.04, phi=0.09, Co=5e-4)
-    assert weak.contact_time == pytest.approx(TC_OVER_D_DENSE * 0.04)
+    # (0.04 D, rounded down by 1.3 % so that dt = T_c / 6 divides 0.01)
+    assert 0.98 * TC_OVER_D_DENSE * 0.04 < weak.contact_time <= TC_OVER_D_DENSE * 0.04
 
 
 def test_the_ceiling_falls_from_large_to_small_particles():

@@ -63,3 +63,22 @@ def test_tables_across_settings_use_the_seeds_every_setting_ran(records):
     assert {r["seed"] for r in common_seeds(records + other) if r["case"] != "paper"} == set(
         range(7)
     )
+
+
+def test_each_case_is_compared_at_the_numerics_its_scene_resolves():
+    """The study's 'default' of a case is what the engine really runs: the
+    lubrication margin's 12 steps at St = 0.01, the overlap rule's shorter
+    contact at Co = 2.5e-2 (0.02 D / (0.34 v) with v the cohesive approach
+    speed, rounded so that dt divides 0.01), the dense corner's ceiling."""
+    from floclab.engine.bench_accuracy import CASES, default_setting
+    from floclab.engine.scene import Scene
+
+    for case, fields in CASES.items():
+        scene = Scene(**fields)
+        tc_over_d, steps = default_setting(case)
+        assert tc_over_d == pytest.approx(scene.contact_time / scene.D, rel=1e-5), case
+        assert steps == scene.steps_per_collision, case
+    assert default_setting("St=0.01,Co=2.5e-3") == (0.075, 12)
+    assert default_setting("Co=2.5e-2")[0] == pytest.approx(0.0666667, rel=1e-5)
+    assert default_setting("D=0.04,phi=0.09") == (round(0.06 / 38 / 0.04, 6), 6)  # 0.04 D rounded
+    assert default_setting("paper") == (0.075, 6)
