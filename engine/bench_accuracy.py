@@ -50,7 +50,7 @@ from pathlib import Path
 from typing import Any
 
 from .campaign import CAMPAIGN_SEEDS
-from .scene import SUBSTEPS, TC_OVER_D, tc_ceiling
+from .scene import SUBSTEPS, TC_OVER_D
 
 #: the paper case (Zhao et al. 2020) and corners of Table 1; N = 50 unless given
 PAPER = dict(N=50, D=0.1, St=0.1, Co=5e-4, rho_s=1.0, W=0.0)
