@@ -82,10 +82,10 @@ T_END = 200.0
 
 # ------------------------------------------------------------------ runs
 def default_setting(case: str) -> tuple[float, int]:
-    """(T_c / D, substeps) of the engine's default rule for a case: the
-    Scene's own resolved numerics (tc_ceiling(D) D at these cases, whose
-    cohesion is too weak for the overlap rule to bind; more steps where the
-    explicit lubrication's accuracy margin needs them, St = 0.01)."""
+    """(T_c / D, substeps) of the engine's default rule for a case, as its
+    Scene resolves them: tc_ceiling(D) D, or shorter where the overlap rule
+    binds (Co = 2.5e-2), and more steps where the explicit lubrication's
+    accuracy margin needs them (St = 0.01)."""
     from .scene import Scene
 
     scene = Scene(**CASES[case])
@@ -502,13 +502,10 @@ def format_setting(
     overlap."""
     agg = aggregate(records, t_end)
     cmp_ = compare(agg)
+    defaults = {c: default_setting(c) for c in CASES}
     title = (
         "the default rule (each case's T_c/D:steps as the Scene resolves them: "
-        + ", ".join(
-            f"{c} {default_setting(c)[0]:g}:{default_setting(c)[1]}"
-            for c in CASES
-            if default_setting(c) != DEFAULT
-        )
+        + ", ".join(f"{c} {a:g}:{sub}" for c, (a, sub) in defaults.items() if (a, sub) != DEFAULT)
         + f", else {DEFAULT[0]:g}:{DEFAULT[1]})"
         if setting is None
         else f"T_c/D = {setting[0]:g}, {setting[1]} steps per collision"
@@ -522,7 +519,7 @@ def format_setting(
         f"{'t_char ref':>11s} {'d':>16s} {'cpu s':>6s} {'ref':>6s} {'ovl/D':>6s} seeds",
     ]
     for case in CASES:
-        a, sub = default_setting(case) if setting is None else setting
+        a, sub = defaults[case] if setting is None else setting
         g, ref = agg.get((case, a, sub)), agg.get((case, *REFERENCE))
         if g is None or ref is None:
             continue

@@ -14,8 +14,9 @@ from __future__ import annotations
 import statistics
 import time
 
-#: additions in one probe
+#: additions in one probe, and probes whose median is reported
 PROBE_ITERATIONS = 2_000_000
+PROBE_REPEAT = 5
 
 
 def _loop(n: int) -> int:
@@ -25,25 +26,22 @@ def _loop(n: int) -> int:
     return s
 
 
-def probe_ms(repeat: int = 5, iterations: int = PROBE_ITERATIONS) -> float:
+def probe_ms(repeat: int = PROBE_REPEAT, iterations: int = PROBE_ITERATIONS) -> float:
     """Median CPU milliseconds of ``repeat`` runs of the fixed loop."""
     if repeat < 1 or iterations < 1:
         raise ValueError("repeat and iterations must be at least 1")
     times = []
     for _ in range(repeat):
         t0 = time.process_time()
-        if _loop(iterations) != iterations * (iterations - 1) // 2:
-            raise AssertionError("the probe loop summed wrongly")
+        _loop(iterations)
         times.append((time.process_time() - t0) * 1e3)
     return statistics.median(times)
 
 
-def describe(start_ms: float, end_ms: float | None = None) -> str:
-    """One line for a benchmark's footer."""
-    span = f"{start_ms:.0f} ms at start" + (
-        f", {end_ms:.0f} ms at the end" if end_ms is not None else ""
-    )
+def describe(start_ms: float, end_ms: float) -> str:
+    """The benchmarks' footer line: the probe before and after their runs."""
     return (
         f"host speed probe ({PROBE_ITERATIONS // 1_000_000} M Python additions, CPU, "
-        f"median of 5; lower is faster): {span}"
+        f"median of {PROBE_REPEAT}; lower is faster): {start_ms:.0f} ms at start, "
+        f"{end_ms:.0f} ms at the end"
     )
