@@ -19,6 +19,7 @@ import threading
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from starlette.types import Receive, Scope, Send
 
 from . import __version__, db, problems, storage
 from .api import calibrations, jobs, landing, laws, openapi, processes, sweeps
@@ -133,14 +134,43 @@ def ensure_paper_law(store: JobStore) -> None:
     store.laws.ensure(PAPER_LAW_ID, "Zhao et al. (2020), eqs. 3.2-3.5", law.model_dump(mode="json"))
 
 
-def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> FastAPI:
+class FloclabApp(FastAPI):
+    """FastAPI with the lean execution path in front of all of its layers.
+
+    A plain synchronous predict or submission is answered by :attr:`lean`
+    (api/lean_execution.py) before FastAPI's own ``__call__`` (its telemetry
+    check), Starlette's, its error and body-limit middleware and ours run:
+    measured on uvicorn at one connection, those layers were about a fifth of
+    the server's Python time for a predict. Everything else, and whatever the
+    lean path hands on, goes through the whole app (:meth:`full_stack`).
+    ``lean = None`` (as ``create_app(lean_path=False)`` builds it): every
+    request takes the route.
+    """
+
+    lean: LeanExecution | None = None
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if self.lean is None:
+            await super().__call__(scope, receive, send)
+        else:
+            await self.lean(scope, receive, send)
+
+    async def full_stack(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """The app as FastAPI serves it, every layer included."""
+        await super().__call__(scope, receive, send)
+
+
+def create_app(
+    settings: Settings | None = None, *, run_jobs: bool = True, lean_path: bool = True
+) -> FloclabApp:
     """A new application for ``settings`` (default: from FLOCLAB_* variables).
 
     ``run_jobs=False``: an API process of a multi-process service, whose
-    jobs (and migrations) another process looks after.
+    jobs (and migrations) another process looks after. ``lean_path=False``:
+    without the lean execution path (every execution through its route).
     """
     settings = settings or get_settings()
-    app = FastAPI(
+    app = FloclabApp(
         title="floclab",
         version=__version__,
         summary="Cohesive-sediment flocculation: simulations, sweeps, laws and predictions",
@@ -160,9 +190,10 @@ def create_app(settings: Settings | None = None, *, run_jobs: bool = True) -> Fa
     app.add_middleware(WriteGuard, router_app=app)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
     app.add_middleware(HeadAndOptions, router_app=app)
-    # outermost: a plain synchronous predict or submission is answered before any
-    # of the above runs, or handed to them untouched (api/lean_execution.py)
-    app.add_middleware(LeanExecution, router_app=app)
+    if lean_path:
+        # in front of everything: a plain synchronous predict or submission is
+        # answered before any layer runs, or handed to them untouched
+        app.lean = LeanExecution(app.full_stack, router_app=app)
     for module in (landing, processes, jobs, sweeps, laws, calibrations):
         app.include_router(module.router)
     app.include_router(report_router)

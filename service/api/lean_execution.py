@@ -4,8 +4,9 @@ A synchronous prediction with the paper's law is CPU work of a fraction of
 a millisecond, a submission a checked scene and one insert; FastAPI's
 routing, parameter solving, request object and the middleware around them
 cost about as much again (0.15-0.25 ms of CPU a request here).
-:class:`LeanExecution` (pure ASGI middleware, the outermost of the app's)
-answers two cases itself, with the functions the execution route calls
+:class:`LeanExecution` (pure ASGI, in front of the whole app: the app's
+``__call__`` enters it before FastAPI's and Starlette's own layers, see
+:class:`floclab.service.app.FloclabApp`) answers two cases itself, with the functions the execution route calls
 (:mod:`.processes`), so its answers are the route's byte for byte;
 ``tests/service/test_lean_execution.py`` compares the two on many generated
 requests:
@@ -27,14 +28,22 @@ every check. Anything else, and any exception before a job is queued, goes
 to the app unchanged, with the body read here replayed: every error, status
 and header stays the route's own (the write guard's 401, the body limit's
 413, each 400 and 422). Once a job is queued nothing is handed on (the job
-would be queued twice): an error after that is the app's 500, as from the
-route.
+would be queued twice): an error after that is answered by Starlette's
+``ServerErrorMiddleware`` with the app's own error handler, as the app's
+outermost layer would answer it (the problem document of a 500), and
+raised on to the server, which logs it.
+
+Standing in front of the app, the lean path also skips FastAPI's native
+OpenTelemetry hooks (they trace nothing unless a tracer or meter provider
+is configured); an app built with ``lean_path=False`` has every request go
+through them.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from starlette.middleware.errors import ServerErrorMiddleware
 from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -103,11 +112,34 @@ class LeanExecution:
             chunks.append(message.get("body", b""))
             if not message.get("more_body", False):
                 break
-        response = await self._answer(process, b"".join(chunks), headers.get(b"prefer"))
+        try:
+            response = await self._answer(process, b"".join(chunks), headers.get(b"prefer"))
+        except Exception as exc:  # after the job was queued: never handed on
+            await self._server_error(exc, scope, receive, send)
+            raise
         if response is None:
             await self.app(scope, _replay(messages, receive), send)
             return
         await response(scope, receive, send)
+
+    async def _server_error(self, exc: Exception, scope: Scope, receive: Receive, send: Send):
+        """The answer of the app's outermost layer to ``exc``: Starlette's
+        ServerErrorMiddleware with the handler the app registered for 500 or
+        Exception (as ``Starlette.build_middleware_stack`` picks it); it re-raises."""
+        handler = None
+        for key, value in self.router_app.exception_handlers.items():
+            if key in (500, Exception):
+                handler = value
+
+        async def failing(scope: Scope, receive: Receive, send: Send) -> None:
+            raise exc
+
+        errors = ServerErrorMiddleware(failing, handler=handler, debug=self.router_app.debug)
+        try:
+            await errors(scope, receive, send)
+        except Exception as raised:
+            if raised is not exc:
+                raise
 
     async def _answer(
         self, process: processes.Process, raw: bytes, prefer: str | None
@@ -124,7 +156,9 @@ class LeanExecution:
 
     def _process(self, scope: Scope) -> processes.Process | None:
         """The available process a POST to an execution path names, else None."""
-        if scope["type"] != "http" or scope["method"] != "POST" or scope.get("root_path"):
+        if scope["type"] != "http" or scope["method"] != "POST":
+            return None
+        if scope.get("root_path") or self.router_app.root_path:  # paths the route resolves
             return None
         process_id = _process_id(scope)
         process = processes.PROCESSES.get(process_id) if process_id else None

@@ -48,11 +48,6 @@ README = {
 }
 
 
-def _without_lean_path(app):
-    app.user_middleware = [m for m in app.user_middleware if m.cls is not LeanExecution]
-    return app
-
-
 def _settings(root: Path, **overrides) -> Settings:
     return Settings(data_dir=root / "data", workers=0, **overrides)
 
@@ -62,9 +57,7 @@ class Pair:
 
     def __init__(self, root: Path, **overrides: Any):
         self.lean = TestClient(create_app(_settings(root / "lean", **overrides)))
-        self.full = TestClient(
-            _without_lean_path(create_app(_settings(root / "full", **overrides)))
-        )
+        self.full = TestClient(create_app(_settings(root / "full", **overrides), lean_path=False))
 
     def __enter__(self) -> Pair:
         self.lean.__enter__()
@@ -411,8 +404,11 @@ def test_valid_predictions_are_answered_by_the_lean_path(
 
 
 # -------------------------------------------------- bodies in several parts
-def _asgi(app, messages: list[dict], headers: list[tuple[bytes, bytes]]) -> list[dict]:
-    """The messages ``app`` sends for a POST of ``messages`` (its lifespan around it)."""
+def _asgi(
+    app, messages: list[dict], headers: list[tuple[bytes, bytes]], path: str = PATH
+) -> list[dict]:
+    """The messages ``app`` sends for a POST of ``messages`` to ``path`` (its lifespan
+    around it)."""
 
     async def run() -> list[dict]:
         sent: list[dict] = []
@@ -432,8 +428,8 @@ def _asgi(app, messages: list[dict], headers: list[tuple[bytes, bytes]]) -> list
             "http_version": "1.1",
             "method": "POST",
             "scheme": "http",
-            "path": PATH,
-            "raw_path": PATH.encode(),
+            "path": path,
+            "raw_path": path.encode(),
             "root_path": "",
             "query_string": b"",
             "headers": [(b"host", b"testserver"), *headers],
@@ -471,9 +467,57 @@ def test_a_body_in_parts_and_a_client_that_leaves(tmp_path, answered):
     gone = [parts[0], {"type": "http.disconnect"}]
     for messages in (parts, gone):
         lean = _asgi(create_app(_settings(tmp_path / "a")), messages, length)
-        full = _asgi(_without_lean_path(create_app(_settings(tmp_path / "b"))), messages, length)
+        full = _asgi(create_app(_settings(tmp_path / "b"), lean_path=False), messages, length)
         assert _masked(lean) == _masked(full)
         if messages is parts:
             assert lean[0]["status"] == 200
     assert lean[0]["status"] == 500 and lean[-1] == {"raised": "ClientDisconnect"}  # the route's
     assert answered == [True]  # the whole body answered; the one cut short handed on
+
+
+def test_an_error_after_the_job_is_queued_is_the_apps_500(tmp_path, monkeypatch):
+    """The lean path stands in front of the app's error middleware: an exception once
+    the job is queued is answered as the app answers it (a problem document with an
+    error id, the route's bytes) and raised on to the server, and the job is kept
+    (never handed on, so never queued twice)."""
+    from floclab.service.api import processes
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the answer could not be built")
+
+    monkeypatch.setattr(processes, "queued_answer", broken)
+    answered_errors: list[str] = []
+    server_error = LeanExecution._server_error
+
+    async def spy(self, exc, *args):
+        answered_errors.append(type(exc).__name__)
+        await server_error(self, exc, *args)
+
+    monkeypatch.setattr(LeanExecution, "_server_error", spy)
+    body = json.dumps({"inputs": {"kind": "binary", "t_end": 0.05}}).encode()
+    headers = [(b"content-length", str(len(body)).encode()), (b"content-type", b"application/json")]
+    message = [{"type": "http.request", "body": body, "more_body": False}]
+    apps = {
+        "lean": create_app(_settings(tmp_path / "a")),
+        "full": create_app(_settings(tmp_path / "b"), lean_path=False),
+    }
+    sent = {name: _asgi(app, message, headers, SUBMIT) for name, app in apps.items()}
+    assert _masked(sent["lean"]) == _masked(sent["full"])
+    assert sent["lean"][0]["status"] == 500
+    assert b"internal-error" in sent["lean"][1]["body"]
+    assert sent["lean"][-1] == {"raised": "RuntimeError"}
+    assert answered_errors == ["RuntimeError"]  # the lean path answered it (once: "lean")
+    for app in apps.values():  # each queued its one job
+        with TestClient(app) as client:
+            assert _jobs(client) == 1
+
+
+def test_an_app_with_a_root_path_hands_every_execution_on(tmp_path, answered):
+    """Behind a proxy prefix (FastAPI's root_path) the route resolves the paths: the
+    lean path takes nothing."""
+    app = create_app(_settings(tmp_path))
+    app.root_path = "/floclab"
+    with TestClient(app) as client:
+        r = client.post(PATH, content=json.dumps(README).encode())
+    assert r.status_code == 200 and len(r.json()["D_f_um"]) == 3
+    assert answered == [False]
