@@ -46,6 +46,7 @@ from sqlalchemy import (
     TypeDecorator,
     create_engine,
     event,
+    text,
 )
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -145,8 +146,22 @@ class Job(Base):
         Index("ix_jobs_status_created_id", "status", "created", "id"),
         Index("ix_jobs_process_created_id", "process", "created", "id"),
         Index("ix_jobs_process_status_created_id", "process", "status", "created", "id"),
-        Index("ix_jobs_parent_created_id", "parent_id", "created", "id"),
-        Index("ix_jobs_parent_status_created_id", "parent_id", "status", "created", "id"),
+        # the runs of sweeps only: a job on its own (parent NULL) is in neither (0004)
+        Index(
+            "ix_jobs_parent_created_id",
+            "parent_id",
+            "created",
+            "id",
+            sqlite_where=text("parent_id IS NOT NULL"),
+        ),
+        Index(
+            "ix_jobs_parent_status_created_id",
+            "parent_id",
+            "status",
+            "created",
+            "id",
+            sqlite_where=text("parent_id IS NOT NULL"),
+        ),
         # reuse: the successful job with a content key (migration 0003)
         Index("ix_jobs_content_key_status", "content_key", "status"),
     )

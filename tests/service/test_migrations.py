@@ -82,11 +82,24 @@ def test_upgrade_from_0001_keeps_rows_and_adds_indexes_and_counts(tmp_path):
     engine = db.make_engine(url)
     try:
         with engine.connect() as conn:
-            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0003"
+            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0004"
             # 0002: the job lists' indexes; 0003: the content key's (reuse of finished runs)
             assert _indexes(conn, "jobs") == set(db.LIST_INDEXES.values()) | {
                 "ix_jobs_content_key_status"
             }
+            # 0004: the parent indexes hold the runs of sweeps only
+            for name in ("ix_jobs_parent_created_id", "ix_jobs_parent_status_created_id"):
+                sql = conn.execute(
+                    text("SELECT sql FROM sqlite_master WHERE name = :n"), {"n": name}
+                ).scalar()
+                assert sql.endswith("WHERE parent_id IS NOT NULL"), sql
+            entries = conn.execute(
+                text(
+                    "SELECT count(*) FROM jobs INDEXED BY ix_jobs_parent_created_id "
+                    "WHERE parent_id IS NOT NULL"
+                )
+            ).scalar()
+            assert entries == sum(1 for r in rows if r["parent_id"] is not None) > 0
             # old rows carry no content key (they are never reused); calibrations exist
             assert (
                 conn.execute(
@@ -157,3 +170,36 @@ def test_downgrade_to_0001_and_up_again(tmp_path):
         assert store.counts()["successful"] == 8
     finally:
         store.close()
+
+
+def test_the_migrated_schema_is_the_models(tmp_path):
+    """alembic's head and the ORM models (what the store's queries are written
+    against) describe the same tables, columns and indexes."""
+    from alembic.autogenerate import compare_metadata
+    from alembic.migration import MigrationContext
+
+    url = f"sqlite:///{tmp_path / 'head.sqlite'}"
+    db.migrate(url)
+    engine = db.make_engine(url)
+    try:
+        with engine.connect() as conn:
+            assert compare_metadata(MigrationContext.configure(conn), db.Base.metadata) == []
+            partial = {
+                name: sql
+                for name, sql in conn.execute(
+                    text("SELECT name, sql FROM sqlite_master WHERE type = 'index'")
+                )
+                if sql and " WHERE " in sql
+            }
+    finally:
+        engine.dispose()
+    models = {
+        index.name: str(index.dialect_options["sqlite"]["where"])
+        for table in db.Base.metadata.tables.values()
+        for index in table.indexes
+        if index.dialect_options["sqlite"]["where"] is not None
+    }
+    expected = {"ix_jobs_parent_created_id", "ix_jobs_parent_status_created_id"}
+    assert set(partial) == set(models) == expected
+    for name, where in models.items():
+        assert partial[name].endswith(f"WHERE {where}")
