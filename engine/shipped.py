@@ -63,25 +63,26 @@ def default_calibration(law_id: str) -> dict[str, Any] | None:
 
 
 @lru_cache(maxsize=1)
-def _coefficients_by_id() -> dict[str, str]:
-    """id -> JSON of the shipped calibration reduced to what a prediction reads."""
+def _coefficients_by_id() -> dict[str, dict[str, Any]]:
+    """id -> the shipped calibration reduced to what a prediction reads."""
     return {
-        item["id"]: json.dumps(
-            {
-                **{k: item.get(k) for k in ("id", "name", "model", "law_id")},
-                "result": {"coefficients": item["result"]["coefficients"]},
-            }
-        )
+        item["id"]: {
+            **{k: item.get(k) for k in ("id", "name", "model", "law_id")},
+            "result": {"coefficients": dict(item["result"]["coefficients"])},
+        }
         for item in calibrations()
     }
 
 
 def calibration_coefficients(calibration_id: str) -> dict[str, Any] | None:
     """A shipped calibration without its fit's details: {id, name, model, law_id,
-    result: {coefficients}} (a fresh copy each call), None when there is none.
+    result: {coefficients}} (a fresh copy each call, every level of it: the
+    values are strings and numbers), None when there is none.
 
     ``predict`` evaluates a law with one on every request; the whole file
-    (190 kB of fitted curves) took about 4 ms to parse, the calibration's
-    coefficients take microseconds."""
-    text = _coefficients_by_id().get(calibration_id)
-    return None if text is None else json.loads(text)
+    (190 kB of fitted curves) took about 4 ms to parse, the copy of the
+    coefficients takes a microsecond."""
+    item = _coefficients_by_id().get(calibration_id)
+    if item is None:
+        return None
+    return {**item, "result": {"coefficients": dict(item["result"]["coefficients"])}}

@@ -267,3 +267,23 @@ def test_predict_needs_exactly_one_input_kind():
         laws.PredictRequest.model_validate({"physical": TRAN, "dimensionless": P})
     with pytest.raises(ValueError, match="law"):
         laws.predict({"physical": TRAN, "law": "my-refit"})
+
+
+def test_shipped_calibration_coefficients_are_a_fresh_copy_of_the_file():
+    """predict reads them on every request from a cache: what a caller changes in
+    one answer must not reach the next, and the values are the shipped file's."""
+    from floclab.engine import shipped
+
+    for item in shipped.calibrations():
+        first = shipped.calibration_coefficients(item["id"])
+        assert first["result"]["coefficients"] == item["result"]["coefficients"]
+        assert {k: first[k] for k in ("id", "name", "model", "law_id")} == {
+            k: item.get(k) for k in ("id", "name", "model", "law_id")
+        }
+        first["result"]["coefficients"]["a1"] = -1.0
+        first["result"] = None
+        first["id"] = "changed"
+        again = shipped.calibration_coefficients(item["id"])
+        assert again["id"] == item["id"]
+        assert again["result"]["coefficients"] == item["result"]["coefficients"]
+    assert shipped.calibration_coefficients("no-such-calibration") is None
