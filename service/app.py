@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import threading
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI
 from starlette.types import Receive, Scope, Send
@@ -140,14 +141,30 @@ class FloclabApp(FastAPI):
     A plain synchronous predict or submission is answered by :attr:`lean`
     (api/lean_execution.py) before FastAPI's own ``__call__`` (its telemetry
     check), Starlette's, its error and body-limit middleware and ours run:
-    measured on uvicorn at one connection, those layers were about a fifth of
-    the server's Python time for a predict. Everything else, and whatever the
-    lean path hands on, goes through the whole app (:meth:`full_stack`).
-    ``lean = None`` (as ``create_app(lean_path=False)`` builds it): every
-    request takes the route.
+    in a profile of uvicorn answering predicts at one connection, those
+    layers held 19 % of the event loop's samples. Everything else, and
+    whatever the lean path hands on, goes through the whole app
+    (:meth:`full_stack`). ``lean = None`` (as ``create_app(lean_path=False)``
+    builds it): every request takes the route.
+
+    Middleware a deployer adds after :func:`create_app` (CORS, compression,
+    instrumentation) must see every answer, and the lean path's answers do
+    not pass through the middleware stack: adding one turns the lean path off
+    (:meth:`add_middleware`), so the app stays correct, only slower.
     """
 
     lean: LeanExecution | None = None
+    #: set once create_app has added the app's own middleware
+    sealed: bool = False
+
+    def add_middleware(self, middleware_class: Any, *args: Any, **kwargs: Any) -> None:
+        super().add_middleware(middleware_class, *args, **kwargs)
+        if self.sealed and self.lean is not None:
+            logging.getLogger(__name__).info(
+                "middleware %s added after create_app: the lean execution path is off",
+                getattr(middleware_class, "__name__", middleware_class),
+            )
+            self.lean = None
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if self.lean is None:
@@ -198,4 +215,5 @@ def create_app(
         app.include_router(module.router)
     app.include_router(report_router)
     openapi.install(app)
+    app.sealed = True
     return app

@@ -26,7 +26,13 @@ class BodySizeLimit:
             await self.app(scope, receive, send)
             return
         declared = Headers(scope=scope).get("content-length")
-        if declared and declared.isdigit() and int(declared) > self.max_bytes:
+        # isascii: str.isdigit also accepts digits int() refuses ("²")
+        if (
+            declared
+            and declared.isascii()
+            and declared.isdigit()
+            and int(declared) > self.max_bytes
+        ):
             problem = problems.body_too_large(self.max_bytes, int(declared))
             await problems.response(problem, scope["path"])(scope, receive, send)
             return

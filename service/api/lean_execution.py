@@ -96,11 +96,17 @@ class LeanExecution:
         self.router_app = router_app
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        process = self._process(scope)
-        headers = _first_values(scope) if process is not None else {}
-        if process is None or not self._takes(process, headers):
+        try:
+            process = self._process(scope)
+            headers = _first_values(scope) if process is not None else {}
+            takes = process is not None and self._takes(process, headers)
+        except Exception as exc:  # a bug here: answered as the app would answer it
+            await self._server_error(exc, scope, receive, send)
+            raise
+        if not takes:
             await self.app(scope, receive, send)
             return
+        assert process is not None
         messages: list[Message] = []
         chunks: list[bytes] = []
         while True:
@@ -170,7 +176,7 @@ class LeanExecution:
         settings = self.router_app.state.settings
         length = headers.get(b"content-length", "")
         largest = min(processes.INLINE_CHECK_BYTES, settings.max_upload_bytes)
-        if not (length.isdigit() and int(length) <= largest):
+        if not (length.isascii() and length.isdigit() and int(length) <= largest):
             return False  # no length (chunked), a 413, or a body the route checks in a thread
         if b"idempotency-key" in headers:
             return False

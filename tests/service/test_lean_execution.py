@@ -521,3 +521,45 @@ def test_an_app_with_a_root_path_hands_every_execution_on(tmp_path, answered):
         r = client.post(PATH, content=json.dumps(README).encode())
     assert r.status_code == 200 and len(r.json()["D_f_um"]) == 3
     assert answered == [False]
+
+
+def test_middleware_added_after_create_app_sees_every_answer(tmp_path, answered):
+    """A deployer's middleware (CORS, compression, a header) wraps the app's stack;
+    the lean path answers in front of it, so adding one turns the path off."""
+
+    class Stamp:
+        def __init__(self, app):
+            self.app = app
+
+        async def __call__(self, scope, receive, send):
+            async def stamped(message):
+                if message["type"] == "http.response.start":
+                    message = {**message, "headers": [*message["headers"], (b"x-stamp", b"1")]}
+                await send(message)
+
+            await self.app(scope, receive, stamped)
+
+    app = create_app(_settings(tmp_path))
+    assert app.lean is not None
+    app.add_middleware(Stamp)
+    assert app.lean is None
+    scene = json.dumps({"inputs": {"kind": "binary", "t_end": 0.05}}).encode()
+    with TestClient(app) as client:
+        predicted = client.post(PATH, content=json.dumps(README).encode())
+        queued = client.post(SUBMIT, content=scene, headers={"Prefer": "respond-async"})
+    assert predicted.status_code == 200 and predicted.headers["x-stamp"] == "1"
+    assert queued.status_code == 201 and queued.headers["x-stamp"] == "1"
+    assert answered == []  # the lean path was never entered
+
+
+def test_a_content_length_of_non_ascii_digits_is_the_apps(tmp_path, answered):
+    """'²' is a digit to str.isdigit but not to int(): the lean path hands the request
+    on (it used to raise in front of the app's error handling), and the app answers."""
+    body = json.dumps(README).encode()
+    headers = [(b"content-length", "²".encode("latin-1"))]
+    message = [{"type": "http.request", "body": body, "more_body": False}]
+    lean = _asgi(create_app(_settings(tmp_path / "a")), message, headers)
+    full = _asgi(create_app(_settings(tmp_path / "b"), lean_path=False), message, headers)
+    assert _masked(lean) == _masked(full)
+    assert lean[0]["status"] == 200
+    assert answered == [False]

@@ -93,13 +93,16 @@ def test_upgrade_from_0001_keeps_rows_and_adds_indexes_and_counts(tmp_path):
                     text("SELECT sql FROM sqlite_master WHERE name = :n"), {"n": name}
                 ).scalar()
                 assert sql.endswith("WHERE parent_id IS NOT NULL"), sql
-            entries = conn.execute(
+            # and the planner takes it for a parent query (it could not for a
+            # condition that does not imply the index's: then INDEXED BY fails)
+            runs = conn.execute(
                 text(
                     "SELECT count(*) FROM jobs INDEXED BY ix_jobs_parent_created_id "
-                    "WHERE parent_id IS NOT NULL"
-                )
+                    "WHERE parent_id = :p"
+                ),
+                {"p": rows[0]["id"]},
             ).scalar()
-            assert entries == sum(1 for r in rows if r["parent_id"] is not None) > 0
+            assert runs == sum(1 for r in rows if r["parent_id"] == rows[0]["id"]) > 0
             # old rows carry no content key (they are never reused); calibrations exist
             assert (
                 conn.execute(
@@ -154,6 +157,17 @@ def test_downgrade_to_0001_and_up_again(tmp_path):
     url = f"sqlite:///{tmp_path / 'round.sqlite'}"
     rows = _at_0001_with_rows(url)
     db.migrate(url)
+    command.downgrade(db._alembic_config(url), "0003")
+    engine = db.make_engine(url)
+    try:
+        with engine.connect() as conn:  # 0004 undone: the parent indexes full again
+            for name in ("ix_jobs_parent_created_id", "ix_jobs_parent_status_created_id"):
+                sql = conn.execute(
+                    text("SELECT sql FROM sqlite_master WHERE name = :n"), {"n": name}
+                ).scalar()
+                assert " WHERE " not in sql, sql
+    finally:
+        engine.dispose()
     command.downgrade(db._alembic_config(url), "0001")
     engine = db.make_engine(url)
     try:
@@ -183,6 +197,8 @@ def test_the_migrated_schema_is_the_models(tmp_path):
     engine = db.make_engine(url)
     try:
         with engine.connect() as conn:
+            # tables, columns, indexes and their columns (compare_metadata does not
+            # see an index's WHERE clause: the partial ones are compared below)
             assert compare_metadata(MigrationContext.configure(conn), db.Base.metadata) == []
             partial = {
                 name: sql
