@@ -327,8 +327,14 @@ def test_the_service_killed_mid_sweep_and_restarted_loses_and_recomputes_nothing
     data, log = tmp_path / "data", tmp_path / "serve.log"
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
-    base = {"N": 8, "t_end": 3.0, "substeps": 250}
-    sweep = {"base": base, "grid": {"Co": [5e-4, 2e-3]}, "seeds": [1, 2]}
+    # one short run (0.03 s) and three long ones (about 2 s each): the kill must
+    # come while some runs are done and some are not. With four runs of 0.03 s
+    # that window was only the per-job overhead wide and a loaded machine
+    # missed it (the poll saw none done, then all four). On two Dask workers, in
+    # whatever order they take these, one run is done while a long one is still
+    # running for a second or more.
+    base = {"N": 8, "substeps": 250}
+    sweep = {"base": base, "grid": {"t_end": [3.0, 80.0, 90.0, 100.0]}, "seeds": [1]}
     procs = [_serve(data, port, log, cluster.address)]
     try:
         with Client(url, timeout=10) as http:
