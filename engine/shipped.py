@@ -62,16 +62,18 @@ def default_calibration(law_id: str) -> dict[str, Any] | None:
     return calibration_coefficients(f"lab-{law_id}")
 
 
+def _reduced(item: dict[str, Any]) -> dict[str, Any]:
+    """A new dict of what a prediction reads of a calibration (every level new)."""
+    return {
+        **{k: item.get(k) for k in ("id", "name", "model", "law_id")},
+        "result": {"coefficients": dict(item["result"]["coefficients"])},
+    }
+
+
 @lru_cache(maxsize=1)
 def _coefficients_by_id() -> dict[str, dict[str, Any]]:
     """id -> the shipped calibration reduced to what a prediction reads."""
-    return {
-        item["id"]: {
-            **{k: item.get(k) for k in ("id", "name", "model", "law_id")},
-            "result": {"coefficients": dict(item["result"]["coefficients"])},
-        }
-        for item in calibrations()
-    }
+    return {item["id"]: _reduced(item) for item in calibrations()}
 
 
 def calibration_coefficients(calibration_id: str) -> dict[str, Any] | None:
@@ -83,6 +85,4 @@ def calibration_coefficients(calibration_id: str) -> dict[str, Any] | None:
     (190 kB of fitted curves) took about 4 ms to parse, the copy of the
     coefficients takes a microsecond."""
     item = _coefficients_by_id().get(calibration_id)
-    if item is None:
-        return None
-    return {**item, "result": {"coefficients": dict(item["result"]["coefficients"])}}
+    return None if item is None else _reduced(item)

@@ -154,12 +154,10 @@ class FloclabApp(FastAPI):
     """
 
     lean: LeanExecution | None = None
-    #: set once create_app has added the app's own middleware
-    sealed: bool = False
 
     def add_middleware(self, middleware_class: Any, *args: Any, **kwargs: Any) -> None:
         super().add_middleware(middleware_class, *args, **kwargs)
-        if self.sealed and self.lean is not None:
+        if self.lean is not None:  # set by create_app after the app's own middleware
             logging.getLogger(__name__).info(
                 "middleware %s added after create_app: the lean execution path is off",
                 getattr(middleware_class, "__name__", middleware_class),
@@ -209,11 +207,11 @@ def create_app(
     app.add_middleware(HeadAndOptions, router_app=app)
     if lean_path:
         # in front of everything: a plain synchronous predict or submission is
-        # answered before any layer runs, or handed to them untouched
+        # answered before any layer runs, or handed to them untouched (set after
+        # the middleware above: a middleware added from now on turns it off)
         app.lean = LeanExecution(app.full_stack, router_app=app)
     for module in (landing, processes, jobs, sweeps, laws, calibrations):
         app.include_router(module.router)
     app.include_router(report_router)
     openapi.install(app)
-    app.sealed = True
     return app

@@ -100,6 +100,10 @@ class Base(DeclarativeBase):
     pass
 
 
+#: the condition of the partial parent indexes: jobs that are runs of a sweep
+_RUNS = text("parent_id IS NOT NULL")
+
+
 class Job(Base):
     """One unit of work: a process run with its inputs, state and outputs.
 
@@ -147,20 +151,14 @@ class Job(Base):
         Index("ix_jobs_process_created_id", "process", "created", "id"),
         Index("ix_jobs_process_status_created_id", "process", "status", "created", "id"),
         # the runs of sweeps only: a job on its own (parent NULL) is in neither (0004)
-        Index(
-            "ix_jobs_parent_created_id",
-            "parent_id",
-            "created",
-            "id",
-            sqlite_where=text("parent_id IS NOT NULL"),
-        ),
+        Index("ix_jobs_parent_created_id", "parent_id", "created", "id", sqlite_where=_RUNS),
         Index(
             "ix_jobs_parent_status_created_id",
             "parent_id",
             "status",
             "created",
             "id",
-            sqlite_where=text("parent_id IS NOT NULL"),
+            sqlite_where=_RUNS,
         ),
         # reuse: the successful job with a content key (migration 0003)
         Index("ix_jobs_content_key_status", "content_key", "status"),
