@@ -20,6 +20,7 @@ from scipy import stats
 
 from . import laws
 from .analysis import UNSETTLED_THRESHOLD, nf_model
+from .plot_axes import readable_log_axes
 
 
 def _png(fig: Figure, path: str | Path | None) -> bytes:
@@ -122,6 +123,16 @@ def plot_size_distribution(fsd: dict, *, title: str = "", path=None) -> bytes:
 
 
 def plot_law_deviation(law: laws.FittedLaw, records: Sequence[dict], *, path=None) -> bytes:
+    """PNG of :func:`law_deviation_figure`."""
+    return _png(law_deviation_figure(law, records), path)
+
+
+def _law_name(law_id: str) -> str:
+    """A law's id for a label: a refit's uuid by its first 8 characters, as the pages show it."""
+    return law_id[:8] if len(law_id) == 36 and law_id.count("-") == 4 else law_id
+
+
+def law_deviation_figure(law: laws.FittedLaw, records: Sequence[dict]) -> Figure:
     """Fitting deviation: predicted vs simulated N_max and |b|, with the +-30 % band."""
     dev = laws.law_deviation(law, records, n_worst=0)
     cols = laws.records_to_columns(records)
@@ -149,9 +160,10 @@ def plot_law_deviation(law: laws.FittedLaw, records: Sequence[dict], *, path=Non
             share = dev[name]["share_within_30pct"]
             ax.set_title(f"{label}: {100 * share:.0f} % of {x.size} runs within $\\pm$30 %")
         ax.set_xlabel(f"simulated {label}")
-        ax.set_ylabel(f"law {law.id} {label}")
+        ax.set_ylabel(f"law {_law_name(law.id)}: {label}")
         ax.legend(fontsize=8)
-    return _png(fig, path)
+        readable_log_axes(ax)
+    return fig
 
 
 def plot_calibration(results: dict | Sequence[dict], *, path=None) -> bytes:

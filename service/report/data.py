@@ -30,6 +30,47 @@ def _num(x: Any) -> float | None:
 
 
 # --------------------------------------------------------------------- runs
+#: scene fields whose default the engine resolves per scene, and the Scene
+#: attribute that holds the value the run used
+_RESOLVED_FIELDS = {
+    "N": "n_particles",
+    "phi": "volume_fraction",
+    "T_c": "contact_time",
+    "substeps": "steps_per_collision",
+    "dt": "time_step",
+    "output_interval": "sample_interval",
+    "u_in_floor": "approach_speed_floor",
+}
+
+
+def scene_rows(inputs: dict[str, Any]) -> list[tuple[str, Any, str]]:
+    """(field, value the run used, where it came from) for every scene field.
+
+    A field the request gave shows as given; one left out (or null) shows the value
+    the engine resolved for this scene (N from phi, the default T_c, dt and
+    output interval, the approach-speed floor: docs/numerics.md), not a bare
+    None. Inputs the current Scene no longer accepts are shown as stored.
+    """
+    from floclab.engine.scene import Scene
+
+    try:
+        scene = Scene.model_validate(inputs)
+    except ValueError:  # pydantic's ValidationError: an older schema's job
+        return [(key, value, "as stored") for key, value in sorted(inputs.items())]
+    rows = []
+    for key, value in sorted(scene.model_dump().items()):
+        if inputs.get(key) is not None:  # a sweep's runs spell the unset ones out as null
+            rows.append((key, value, "given"))
+        elif key == "substeps" and scene.dt is not None:
+            rows.append((key, None, "not used: dt given"))
+        elif key in _RESOLVED_FIELDS:
+            rows.append((key, getattr(scene, _RESOLVED_FIELDS[key]), "default for this scene"))
+        else:
+            rows.append((key, value, "default"))
+    rows.append(("time steps", scene.n_steps, "of the run"))
+    return rows
+
+
 def run_view(job: JobRecord) -> dict[str, Any]:
     """The run page: its scene, fit results, warnings and which figures exist."""
     outputs = job.outputs or {}
@@ -49,6 +90,7 @@ def run_view(job: JobRecord) -> dict[str, Any]:
         unsettled = {"message": None}
     return {
         "binary": binary,
+        "scene": scene_rows(job.inputs),
         "has_fit": has_fit,
         "fit_error": summary.get("error"),
         "n_particles": outputs.get("n_particles"),
@@ -195,6 +237,16 @@ def compared_laws(store: JobStore, job: JobRecord) -> list[tuple[str, dict]]:
         if body is not None:
             out.append((f"this fit ({body.get('n_records') or '?'} runs)", body))
         return out
+    out = shipped_laws()
+    refit = refit_body(store, job)
+    if refit is not None:
+        out.append((f"refit of this sweep ({refit.get('n_records') or '?'} runs)", refit))
+    return out
+
+
+def shipped_laws() -> list[tuple[str, dict]]:
+    """(label, law body) of the shipped campaign's comparison: paper, one-at-a-time,
+    hypercube refit, floclab's law."""
     comparison = shipped_comparison()
     n = comparison.get("n_records")
     out = [
@@ -202,12 +254,8 @@ def compared_laws(store: JobStore, job: JobRecord) -> list[tuple[str, dict]]:
          _comparison_body(law))
         for law in comparison["laws"]
     ]  # fmt: skip
-    out = [(label if label.startswith("paper") else f"{label} (campaign, {n} runs)", body)
-           for label, body in out]  # fmt: skip
-    refit = refit_body(store, job)
-    if refit is not None:
-        out.append((f"refit of this sweep ({refit.get('n_records') or '?'} runs)", refit))
-    return out
+    return [(label if label.startswith("paper") else f"{label} (campaign, {n} runs)", body)
+            for label, body in out]  # fmt: skip
 
 
 def comparison_view() -> dict[str, Any]:

@@ -16,7 +16,9 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from floclab.engine.plot_axes import readable_log_axes
 from matplotlib import colors
+from matplotlib.artist import Artist
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -63,15 +65,22 @@ def binary_histories(t, gap, forces: dict[str, np.ndarray], D: float) -> bytes:
 
 
 def equilibrium_maps(points: Sequence[dict]) -> bytes:
+    """:func:`equilibrium_figure` as PNG bytes."""
+    return _png(equilibrium_figure(points))
+
+
+def equilibrium_figure(points: Sequence[dict]) -> Figure:
     """N_f,min and t_char against Co and St (the paper's Fig. 4), one marker per point.
 
     ``points``: ensemble means per parameter set, dicts with St, Co, N,
     n_f_min, n_f_min_sem, t_char (None where undefined). Colour shows the
     other parameter when it varies, so a hypercube reads like the paper's
-    families of curves.
+    families of curves. Each column shares its x axis: a t_char panel spans
+    the same Co (St) as the N_f,min panel above it, although the points
+    without t_char are missing from it.
     """
     fig = Figure(figsize=(10, 7.5), layout="constrained")
-    axes = fig.subplots(2, 2)
+    axes = fig.subplots(2, 2, sharex="col")
     St = np.array([p["St"] for p in points], dtype=float)
     Co = np.array([p["Co"] for p in points], dtype=float)
     share = np.array([p["n_f_min"] / p["N"] for p in points], dtype=float)
@@ -108,7 +117,10 @@ def equilibrium_maps(points: Sequence[dict]) -> bytes:
                             transform=ax.transAxes)  # fmt: skip
                 ax.set_title(f"{n_undef} of {y.size} points without t_char (N_f,min >= N/2)",
                              fontsize=9)  # fmt: skip
-    return _png(fig)
+    for ax in axes.flat:  # after every panel is drawn: the view limits are final
+        ax.xaxis.set_tick_params(labelbottom=True)  # sharex hides them on the top row
+        readable_log_axes(ax)
+    return fig
 
 
 def _exponent_rows(law: dict) -> list[tuple[str, str, float, list[float] | None, bool]]:
@@ -128,14 +140,20 @@ def _exponent_rows(law: dict) -> list[tuple[str, str, float, list[float] | None,
 
 
 def exponents(laws: Sequence[tuple[str, dict]]) -> bytes:
+    """:func:`exponents_figure` as PNG bytes."""
+    return _png(exponents_figure(laws))
+
+
+def exponents_figure(laws: Sequence[tuple[str, dict]]) -> Figure:
     """The exponents of several laws side by side, with their 95 % intervals.
 
     ``laws``: (label, FittedLaw JSON body) pairs; the first is drawn as the
     reference (the paper's). One panel per power law (N_max, |b| for
-    St <= switch, |b| for St > switch).
+    St <= switch, |b| for St > switch); the legend sits below the panels,
+    where it hides no bar.
     """
     parts = (("n_max", "$N_{max}$"), ("b_low", "|b|, low St"), ("b_high", "|b|, high St"))
-    fig = Figure(figsize=(12, 4))
+    fig = Figure(figsize=(12, 4.6), layout="constrained")
     axes = fig.subplots(1, 3, sharey=False)
     keys = list(LAW_INPUT_LABELS)
     width = 0.8 / max(len(laws), 1)
@@ -155,8 +173,20 @@ def exponents(laws: Sequence[tuple[str, dict]]) -> bytes:
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_xticks(np.arange(len(keys)), [LAW_INPUT_LABELS[k] for k in keys])
         ax.set_title(f"exponents of {title}")
-    axes[0].legend(fontsize=8, title="hatched: held, not fitted", title_fontsize=7)
-    return _png(fig)
+    legend: dict[str, Artist] = {}  # every law's bars, whichever panels it has
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(label, handle)
+    fig.legend(
+        list(legend.values()),
+        list(legend),
+        loc="outside lower center",
+        ncol=max(len(legend), 1),
+        fontsize=8,
+        title="pale and hatched: held, not fitted",
+        title_fontsize=7,
+    )
+    return fig
 
 
 def calibrations(results: Sequence[dict]) -> bytes:

@@ -3,15 +3,19 @@
 Routes are thin: they read the store, hand plain dicts to a template and
 never compute more than the page shows. Figures are separate requests
 (``<img src=...>``), drawn by :mod:`.figures` and cached as files once the
-job is finished (a running sweep's figures are redrawn on each request,
-since its children are still arriving).
+job is finished, each named by what it was drawn from: the drawing code and,
+for a sweep's law figures, its newest refit (a fit-law run on the sweep
+later, or an upgrade of floclab, draws them again). A running sweep's
+figures are redrawn on each request, since its children are still arriving.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from collections.abc import Callable
+from importlib.util import find_spec
 from pathlib import Path
 from typing import Annotated, Any
 from urllib.parse import urlencode
@@ -29,6 +33,20 @@ TEMPLATES = Jinja2Templates(directory=str(Path(__file__).parent / "templates"))
 TEMPLATES.env.filters["num"] = lambda x, digits=3: (
     "–" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{digits}g}"
 )
+
+
+def _scene_value(x: Any) -> str:
+    """A scene field as the request would spell it: 6 significant digits, JSON booleans."""
+    if x is None:
+        return "–"
+    if isinstance(x, bool):
+        return "true" if x else "false"
+    if isinstance(x, float):
+        return f"{x:.6g}"
+    return str(x)
+
+
+TEMPLATES.env.filters["scene_value"] = _scene_value
 TEMPLATES.env.filters["pretty"] = lambda x: json.dumps(x, indent=2, sort_keys=True, default=str)
 
 router = APIRouter(prefix="/report", tags=["report"])
@@ -119,14 +137,47 @@ def _calibration(job: JobRecord, store: JobStore, data_dir: Path) -> bytes:
     return figures.calibrations(data.calibrated_laws(store, job))
 
 
-#: figure name -> (processes it belongs to, drawing function)
-FIGURES: dict[str, tuple[tuple[str, ...], Callable[[JobRecord, JobStore, Path], bytes]]] = {
-    "binary": (("simulate",), _binary),
-    "equilibrium": (("sweep",), _equilibrium),
-    "deviation": (("sweep",), _deviation),
-    "exponents": (("sweep", "fit-law"), _exponents),
-    "calibration": (("sweep", "fit-law"), _calibration),
+def _newest_refit(job: JobRecord, store: JobStore) -> str:
+    """What a sweep's law figures depend on besides its runs: its newest refit."""
+    if job.process != "sweep":
+        return ""
+    fits = data.fit_law_jobs(store, job.id)
+    return fits[0].id if fits else "no refit"
+
+
+def _nothing_else(job: JobRecord, store: JobStore) -> str:
+    return ""
+
+
+Draw = Callable[[JobRecord, JobStore, Path], bytes]
+DependsOn = Callable[[JobRecord, JobStore], str]
+
+#: figure name -> (processes it belongs to, drawing function, what else it is drawn from
+#: than the finished job itself)
+FIGURES: dict[str, tuple[tuple[str, ...], Draw, DependsOn]] = {
+    "binary": (("simulate",), _binary, _nothing_else),
+    "equilibrium": (("sweep",), _equilibrium, _nothing_else),
+    "deviation": (("sweep",), _deviation, _newest_refit),
+    "exponents": (("sweep", "fit-law"), _exponents, _newest_refit),
+    "calibration": (("sweep", "fit-law"), _calibration, _newest_refit),
 }
+
+#: the code that picks and draws the figures: a cached figure drawn by other
+#: code (an earlier release) is drawn again
+_PLOTS = find_spec("floclab.engine.plots")  # its source, without importing it here
+_DRAWN_BY = hashlib.sha256(
+    b"".join(
+        Path(origin).read_bytes()
+        for origin in (data.__file__, figures.__file__, _PLOTS and _PLOTS.origin)
+        if origin
+    )
+).hexdigest()
+
+
+def _cache_file(folder: Path, name: str, depends_on: str) -> Path:
+    """The file of a finished job's figure, named by everything it was drawn from."""
+    stamp = hashlib.sha256(f"{_DRAWN_BY} {depends_on}".encode()).hexdigest()[:16]
+    return folder / f"report-{name}-{stamp}.png"
 
 
 @router.get(
@@ -138,15 +189,20 @@ FIGURES: dict[str, tuple[tuple[str, ...], Callable[[JobRecord, JobStore, Path], 
 def figure(job: JobDep, name: str, store: StoreDep, settings: SettingsDep) -> Response:
     entry = FIGURES.get(name)
     if entry is None or job.process not in entry[0]:
-        names = sorted(n for n, (kinds, _) in FIGURES.items() if job.process in kinds)
+        names = sorted(n for n, (kinds, *_) in FIGURES.items() if job.process in kinds)
         raise problems.not_found(
             f"a {job.process} job has no figure {name!r}; its figures: {', '.join(names) or 'none'}"
         )
+    _, draw, depends_on = entry
+    if not job.terminal:  # a running sweep's children are still arriving: drawn each time
+        return Response(draw(job, store, Path(settings.data_dir)), media_type="image/png")
     folder = storage.plots_dir(settings.data_dir, job.id)
-    cached = folder / f"report-{name}.png"
-    if job.terminal and cached.is_file():
+    cached = _cache_file(folder, name, depends_on(job, store))
+    if cached.is_file():
         return Response(cached.read_bytes(), media_type="image/png")
-    png = entry[1](job, store, Path(settings.data_dir))
-    if job.terminal:
-        storage.write_atomic(cached, png)
+    png = draw(job, store, Path(settings.data_dir))
+    storage.write_atomic(cached, png)
+    for stale in folder.glob(f"report-{name}*.png"):  # drawn from what has changed since
+        if stale != cached:
+            stale.unlink(missing_ok=True)
     return Response(png, media_type="image/png")

@@ -12,6 +12,7 @@ not a skip.
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 from urllib.parse import urljoin, urlparse
 
@@ -122,6 +123,44 @@ def test_run_page_shows_fit_and_size_distribution(server, jobs, browser):
     assert "N_f,min" in page["html"]
 
 
+def test_run_page_shows_the_scene_as_the_engine_ran_it(server, jobs, browser):
+    from floclab.engine.scene import Scene
+
+    browser.get(f"{server.url}/report/jobs/{jobs['run']}")
+    rows = browser.execute_script(
+        "return Array.from(document.querySelectorAll('table.scene tr'))"
+        ".slice(1).map(r => Array.from(r.children).map(c => c.textContent.trim()))"
+    )
+    table = {name: (value, origin) for name, value, origin in rows}
+    scene = Scene(N=16, t_end=12.0, seed=3)  # the run's inputs (the jobs fixture)
+    assert table["N"] == ("16", "given")
+    assert table["T_c"] == (f"{scene.contact_time:.6g}", "default for this scene")
+    assert table["dt"] == (f"{scene.time_step:.6g}", "default for this scene")
+    assert table["time steps"][0] == str(scene.n_steps)
+    assert not [name for name, (value, _) in table.items() if value in ("None", "", "–")]
+
+
+def test_job_index_rows_keep_progress_and_time_on_one_line(server, jobs, browser):
+    # a narrow window is where a table squeezes its cells into several lines
+    browser.set_window_size(900, 800)
+    try:
+        browser.get(f"{server.url}/report")
+        lines = browser.execute_script(
+            """return Array.from(document.querySelectorAll('tr')).slice(1).map(row => {
+                 const cells = row.children;
+                 return [3, 4].map(k => {
+                   const range = document.createRange();
+                   range.selectNodeContents(cells[k]);
+                   return new Set(Array.from(range.getClientRects())
+                                  .map(r => Math.round(r.bottom))).size;
+                 });
+               })"""
+        )
+    finally:
+        browser.set_window_size(1280, 1024)
+    assert lines and all(n == [1, 1] for n in lines), lines
+
+
 def test_binary_run_page_shows_gap_and_forces(server, jobs, browser):
     page = _check_page(browser, server.url, f"/report/jobs/{jobs['binary']}")
     assert "Gap and forces" in page["html"]
@@ -198,3 +237,32 @@ def test_a_browser_asking_for_the_job_list_is_sent_to_the_report_index(server, j
         page = http.get(answer.headers["location"]).text
         assert http.get("/jobs", headers={"Accept": "application/json"}).status_code == 200
     assert _index_ids(page) == [jobs["sweep"]]
+
+
+def test_a_refit_after_the_page_was_seen_redraws_the_sweeps_law_figures(server, jobs):
+    """A finished sweep's figures are cached, but its law figures show its newest refit:
+    a fit-law run after they were first drawn draws them again (runs last here: it
+    adds a refit)."""
+    base = f"{server.url}/report/jobs/{jobs['sweep']}/figures"
+    names = ("deviation", "exponents", "calibration", "equilibrium")
+
+    def digests(http):
+        return {name: hashlib.sha256(http.get(f"{base}/{name}.png").content).hexdigest()
+                for name in names}  # fmt: skip
+
+    with httpx.Client(timeout=60) as http:
+        before = digests(http)
+        assert digests(http) == before  # cached, or drawn the same
+        with Client(server.url, timeout=30) as client:
+            fit = client.submit("fit-law", {"job_ids": [jobs["sweep"]], "options": {"n_boot": 10}})
+            assert client.wait(fit["jobID"], timeout=JOB_TIMEOUT)["status"] == "successful"
+        after = digests(http)
+        page = http.get(f"{server.url}/report/jobs/{jobs['sweep']}").text
+    assert fit["jobID"][:8] in page
+    # the deviation figure names the law it draws (its id: the new refit's)
+    assert after["deviation"] != before["deviation"]
+    assert after["exponents"] != before["exponents"]  # this refit's intervals (10 resamples)
+    assert after["equilibrium"] == before["equilibrium"]  # the runs did not change
+    # the figures drawn from the earlier refit are gone, not kept beside the new ones
+    plots = [p.name for p in server.data_dir.rglob("report-*.png") if jobs["sweep"] in str(p)]
+    assert sorted(name.split("-")[1] for name in plots) == sorted(names), plots
