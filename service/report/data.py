@@ -290,8 +290,11 @@ LAB_CALIBRATIONS = (
 def calibrated_laws(store: JobStore, job: JobRecord) -> list[dict]:
     """Both laws and the classical models calibrated on the laboratory series.
 
-    The calibrations are the stored defaults (``GET /calibrations``), fitted
-    when the shipped law was made; a store without them is a server fault.
+    The paper's law, floclab's law and the two classical models are the
+    stored default calibrations (``GET /calibrations``, fitted when the
+    shipped law was made; a store without them is a server fault). A page
+    with a law of its own (a fit-law job's, a sweep's newest refit) adds
+    that law, its a1 and a2 fitted here on the same series (about 10 ms).
     """
     results = []
     for cal_id, label in LAB_CALIBRATIONS:
@@ -299,7 +302,22 @@ def calibrated_laws(store: JobStore, job: JobRecord) -> list[dict]:
         if record is None:
             raise RuntimeError(f"calibration {cal_id!r} is missing from the store")
         results.append({**record["result"], "label": label})
+    if job.process == "fit-law":
+        own, label = (job.outputs or {}).get("law"), "this fit's law"
+    else:
+        own, label = refit_body(store, job), "this sweep's refit"
+    if own is not None:
+        results.append({**lab_calibration(own), "label": label})
     return results
+
+
+def lab_calibration(law_body: dict) -> dict:
+    """a1, a2 of a fitted law (its JSON body) on the laboratory series, as the
+    defaults were fitted (``floclab calibrate --lab-data``)."""
+    from floclab.engine import calibrate, laws
+
+    law = laws.FittedLaw.model_validate(law_body)
+    return calibrate.calibrate({"model": "paper", "law": law.id, "use_lab_data": True}, law=law)
 
 
 def law_view(job: JobRecord) -> dict[str, Any]:

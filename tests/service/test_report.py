@@ -239,6 +239,29 @@ def test_a_browser_asking_for_the_job_list_is_sent_to_the_report_index(server, j
     assert _index_ids(page) == [jobs["sweep"]]
 
 
+def test_a_law_fits_calibration_figure_has_its_own_law(server, jobs):
+    """The laboratory comparison of a fit-law page (and of its sweep's page) adds the
+    law it is about, calibrated on the series, to the stored defaults (read here
+    from the server's own SQLite file)."""
+    from floclab.service.queue import JobStore
+    from floclab.service.report import data
+
+    store = JobStore(f"sqlite:///{server.data_dir / 'floclab.sqlite'}")
+    try:
+        for job_id, label in (
+            (jobs["fit"], "this fit's law"),
+            (jobs["sweep"], "this sweep's refit"),
+        ):
+            results = data.calibrated_laws(store, store.get(job_id))
+            labels = [r["label"] for r in results]
+            assert labels == [name for _, name in data.LAB_CALIBRATIONS] + [label]
+            own = results[-1]
+            assert own["model"] == "paper" and own["success"], own["message"]
+            assert own["law"] not in ("paper", "floclab")  # the refit, not a default
+    finally:
+        store.close()
+
+
 def test_a_refit_after_the_page_was_seen_redraws_the_sweeps_law_figures(server, jobs):
     """A finished sweep's figures are cached, but its law figures show its newest refit:
     a fit-law run after they were first drawn draws them again (runs last here: it

@@ -239,3 +239,17 @@ def test_the_law_deviation_figure_is_readable(subset):
     assert _log_axes_with_fewer_than_two_labels(fig) == []
     # a refit's law is named as the pages name it, by its id's first 8 characters
     assert [ax.get_ylabel().split(":")[0] for ax in fig.axes] == ["law da341fde"] * 2
+
+
+# ------------------------------------------------------------ calibration
+def test_a_laws_own_calibration_is_fitted_as_the_shipped_defaults_were():
+    # the page calibrates a refit's law the way `floclab calibrate --lab-data`
+    # fitted the stored defaults: for the paper's law it must give the default back
+    from floclab.engine import shipped
+
+    mine = data.lab_calibration(data._paper_body())
+    (stored,) = [c["result"] for c in shipped.calibrations() if c["id"] == "lab-paper"]
+    assert mine["success"]
+    for name in ("a1", "a2"):
+        assert mine["coefficients"][name] == pytest.approx(stored["coefficients"][name], rel=1e-6)
+    assert mine["residual_rms_um"] == pytest.approx(stored["residual_rms_um"], rel=1e-6)
