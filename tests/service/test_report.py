@@ -163,7 +163,10 @@ def test_job_index_rows_keep_progress_and_time_on_one_line(server, jobs, browser
 
 def test_binary_run_page_shows_gap_and_forces(server, jobs, browser):
     page = _check_page(browser, server.url, f"/report/jobs/{jobs['binary']}")
-    assert "Gap and forces" in page["html"]
+    html = page["html"]
+    # the two-particle figure first; the ensemble fit after it, said to be one
+    assert html.index("Gap and forces") < html.index("<h2>Fits")
+    assert "only dates that step" in html
     assert page["images"] >= 1
 
 
