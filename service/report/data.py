@@ -150,6 +150,7 @@ def points(table: dict[str, Any], records: list[dict[str, Any]]) -> list[dict[st
                 "t_char": point["t_char"]["mean"],
                 "t_char_sem": _sem(point["t_char"]),
                 "t_char_undefined": point["t_char"]["undefined"],
+                "unsettled": point["unsettled"],
             }
         )
     return sorted(out, key=lambda p: (p["Co"], p["St"], p["D"], p["phi"]))

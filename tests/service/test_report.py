@@ -110,6 +110,18 @@ def _check_page(browser, base: str, path: str) -> dict:
     return {"images": len(images), "links": len(links), "title": title, "html": browser.page_source}
 
 
+def _table_cells(browser, heading: str) -> list[list[str]]:
+    """The text of each body row's cells of the first table after the heading."""
+    return browser.execute_script(
+        """const h = Array.from(document.querySelectorAll('h2'))
+                          .find(e => e.textContent.trim() === arguments[0]);
+           let t = h; while (t && t.tagName !== 'TABLE') t = t.nextElementSibling;
+           return Array.from(t.querySelectorAll('tr')).slice(1)
+                  .map(r => Array.from(r.children).map(c => c.textContent.trim()));""",
+        heading,
+    )
+
+
 def test_job_index_lists_every_job_with_status(server, jobs, browser):
     page = _check_page(browser, server.url, "/report")
     for job_id in jobs.values():
@@ -176,6 +188,8 @@ def test_sweep_page_has_figures_table_and_law(server, jobs, browser):
     assert page["images"] == 4
     assert jobs["fit"][:8] in page["html"]  # the refit of this sweep is linked
     assert page["html"].count("<tr>") >= 3  # header + the two parameter sets
+    cells = [c for row in _table_cells(browser, "Parameter sets") for c in row]
+    assert cells and not [c for c in cells if "± –" in c or "– ±" in c], cells  # no empty spreads
 
 
 def test_law_page_shows_exponents_beside_the_paper(server, jobs, browser):
