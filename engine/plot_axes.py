@@ -3,10 +3,9 @@
 matplotlib labels the minor ticks (2, 3, 4, 6 x 10^k) of a log axis that
 spans about a decade or less, and in a 4-inch panel "2 x 10^-4" and
 "3 x 10^-4" run into each other. :func:`readable_log_axes` labels only the
-decades of a wide axis, 1, 2 and 5 of each decade of a narrow one (every
-integer of it where those give fewer than two ticks) and round plain numbers
-on an axis narrower still, so that every log axis carries at least two
-labels and no two overlap
+decades where two or more are in view, else 1, 2 and 5 of each decade,
+else (an axis within a factor of about 2.5) round plain numbers, so that
+every log axis carries at least two labels and no two overlap
 (tests/service/test_report_views.py checks both on the rendered figures).
 Only matplotlib is imported here: the report's figures use it without
 loading the analysis.
@@ -26,21 +25,29 @@ from matplotlib.ticker import (
     NullFormatter,
 )
 
-#: a log axis spanning fewer decades than this gets ticks at 1, 2 and 5 of each
-#: decade; a wider one at the decades only
-FEW_DECADES = 1.5
+#: tick rules tried in turn: the first that puts two ticks or more on the axis
+#: is used (labels on decades; on 1, 2 and 5 of each decade)
+_SUBS = ((1.0,), (1.0, 2.0, 5.0))
+
+
+def _ticks_within(lo: float, hi: float, subs: tuple[float, ...]) -> int:
+    """How many of the ticks s x 10^k (s in subs) fall in [lo, hi]."""
+    first, last = math.floor(math.log10(lo)), math.ceil(math.log10(hi))
+    return sum(lo <= s * 10.0**k <= hi for k in range(first, last + 1) for s in subs)
 
 
 def readable_log_axis(axis: Axis) -> None:
-    """Major ticks and labels of one log axis by the rule above (view limits final)."""
+    """Major ticks and labels of one log axis by the rule above (view limits final).
+
+    Counted here rather than asked of matplotlib's LogLocator, which quietly
+    turns linear when its ticks would leave one or none in view.
+    """
     lo, hi = sorted(axis.get_view_interval())
     if not (lo > 0 and math.isfinite(hi) and hi > lo):
         return
-    wide = math.log10(hi / lo) >= FEW_DECADES
-    for subs in ((1.0,),) if wide else ((1.0, 2.0, 5.0), tuple(float(k) for k in range(1, 10))):
-        locator = LogLocator(base=10.0, subs=subs)
-        if wide or sum(lo <= t <= hi for t in locator.tick_values(lo, hi)) >= 2:
-            axis.set_major_locator(locator)
+    for subs in _SUBS:
+        if _ticks_within(lo, hi, subs) >= 2:
+            axis.set_major_locator(LogLocator(base=10.0, subs=subs))
             # every major tick labelled (matplotlib would thin the 2 and 5 out again)
             axis.set_major_formatter(
                 LogFormatterSciNotation(
@@ -48,7 +55,7 @@ def readable_log_axis(axis: Axis) -> None:
                 )
             )
             break
-    else:  # within a factor of about 2: plain numbers at round values
+    else:  # within a factor of about 2.5: plain numbers at round values
         axis.set_major_locator(MaxNLocator(nbins=4))
         axis.set_major_formatter(FormatStrFormatter("%g"))
     axis.set_minor_formatter(NullFormatter())

@@ -7,13 +7,19 @@ and the figures without a server.
 
 from __future__ import annotations
 
+import logging
 import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from sqlalchemy import text
+
 from .. import problems, storage, sweep_results
 from ..queue import JobRecord, JobStore
 from . import figures
+
+log = logging.getLogger(__name__)
 
 #: statuses in the order the report lists them
 STATUSES = ("accepted", "running", "successful", "failed", "dismissed")
@@ -43,13 +49,19 @@ _RESOLVED_FIELDS = {
 }
 
 
-def scene_rows(inputs: dict[str, Any]) -> list[tuple[str, Any, str]]:
+def scene_rows(
+    inputs: dict[str, Any], stats: dict[str, Any] | None = None
+) -> list[tuple[str, Any, str]]:
     """(field, value the run used, where it came from) for every scene field.
 
-    A field the request gave shows as given; one left out (or null) shows the value
-    the engine resolved for this scene (N from phi, the default T_c, dt and
-    output interval, the approach-speed floor: docs/numerics.md), not a bare
-    None. Inputs the current Scene no longer accepts are shown as stored.
+    A field the request gave shows as given; one left out (or null) shows the
+    value the engine resolves for this scene (N from phi, the default T_c, dt
+    and output interval, the approach-speed floor: docs/numerics.md), not a
+    bare None. ``stats``: a finished run's own record (its dt and steps);
+    where today's defaults resolve to another dt (they have changed between
+    releases), the run's dt and steps are shown and the resolved T_c and
+    substeps are marked as today's. Inputs the current Scene no longer
+    accepts are shown as stored.
     """
     from floclab.engine.scene import Scene
 
@@ -57,17 +69,26 @@ def scene_rows(inputs: dict[str, Any]) -> list[tuple[str, Any, str]]:
         scene = Scene.model_validate(inputs)
     except ValueError:  # pydantic's ValidationError: an older schema's job
         return [(key, value, "as stored") for key, value in sorted(inputs.items())]
+    run_dt = _num((stats or {}).get("dt"))
+    changed = run_dt is not None and not math.isclose(run_dt, scene.time_step, rel_tol=1e-12)
+    default = "today's default (this run used another dt)" if changed else "default for this scene"
     rows = []
     for key, value in sorted(scene.model_dump().items()):
         if inputs.get(key) is not None:  # a sweep's runs spell the unset ones out as null
             rows.append((key, value, "given"))
         elif key == "substeps" and scene.dt is not None:
             rows.append((key, None, "not used: dt given"))
+        elif key == "dt" and changed:
+            rows.append((key, run_dt, "as the run used"))
         elif key in _RESOLVED_FIELDS:
-            rows.append((key, getattr(scene, _RESOLVED_FIELDS[key]), "default for this scene"))
+            rows.append((key, getattr(scene, _RESOLVED_FIELDS[key]), default))
         else:
             rows.append((key, value, "default"))
-    rows.append(("time steps", scene.n_steps, "of the run"))
+    steps = (stats or {}).get("steps")
+    if isinstance(steps, int):
+        rows.append(("time steps", steps, "done"))
+    else:
+        rows.append(("time steps", scene.n_steps, "planned"))
     return rows
 
 
@@ -90,7 +111,7 @@ def run_view(job: JobRecord) -> dict[str, Any]:
         unsettled = {"message": None}
     return {
         "binary": binary,
-        "scene": scene_rows(job.inputs),
+        "scene": scene_rows(job.inputs, outputs.get("stats")),
         "has_fit": has_fit,
         "fit_error": summary.get("error"),
         "n_particles": outputs.get("n_particles"),
@@ -156,10 +177,29 @@ def points(table: dict[str, Any], records: list[dict[str, Any]]) -> list[dict[st
     return sorted(out, key=lambda p: (p["Co"], p["St"], p["D"], p["phi"]))
 
 
-def fit_law_jobs(store: JobStore, sweep_id: str) -> list[JobRecord]:
-    """Successful fit-law jobs whose inputs name this sweep, newest first."""
+#: the most refits of one sweep a page lists
+MAX_FITS = 100
+
+#: successful fit-law jobs naming a sweep among their job_ids, newest first: the
+#: (process, status, created, id) index gives the order, json_each the match, so
+#: the newest refit costs one row however many fits the store holds (SQLite)
+_FITS_OF = text(
+    "SELECT id FROM jobs WHERE process = 'fit-law' AND status = 'successful' AND EXISTS "
+    "(SELECT 1 FROM json_each(jobs.inputs, '$.job_ids') AS run WHERE run.value = :sweep) "
+    "ORDER BY created DESC, id LIMIT :n"
+)
+
+
+def fit_law_jobs(store: JobStore, sweep_id: str, limit: int = MAX_FITS) -> list[JobRecord]:
+    """Successful fit-law jobs whose inputs name this sweep, newest first (at most ``limit``)."""
+    if store.engine.dialect.name == "sqlite":
+        with store.engine.connect() as conn:
+            ids = [row[0] for row in conn.execute(_FITS_OF, {"sweep": sweep_id, "n": limit})]
+        found = store.get_many(ids)
+        return [found[i] for i in ids if i in found]
+    # other databases: the newest thousand fits, filtered here
     jobs, _ = store.list(status="successful", process="fit-law", limit=1000)
-    return [j for j in jobs if sweep_id in (j.inputs.get("job_ids") or [])]
+    return [j for j in jobs if sweep_id in (j.inputs.get("job_ids") or [])][:limit]
 
 
 def sweep_view(store: JobStore, job: JobRecord) -> dict[str, Any]:
@@ -189,7 +229,7 @@ def _paper_body() -> dict:
 
 def refit_body(store: JobStore, sweep: JobRecord) -> dict | None:
     """The law body of the newest fit-law on this sweep, or None."""
-    fits = fit_law_jobs(store, sweep.id)
+    fits = fit_law_jobs(store, sweep.id, limit=1)
     return (fits[0].outputs or {}).get("law") if fits else None
 
 
@@ -308,7 +348,15 @@ def calibrated_laws(store: JobStore, job: JobRecord) -> list[dict]:
     else:
         own, label = refit_body(store, job), "this sweep's refit"
     if own is not None:
-        results.append({**lab_calibration(own), "label": label})
+        try:
+            result = lab_calibration(own)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            # a law this version cannot evaluate (an older schema's body) or fit:
+            # the defaults are still worth a figure; the page's log says why
+            log.warning("report: %s not calibrated on the lab series: %s", label, exc)
+        else:
+            converged = "" if result.get("success") else ", not converged"
+            results.append({**result, "label": label + converged})
     return results
 
 

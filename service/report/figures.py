@@ -181,7 +181,7 @@ def exponents_figure(laws: Sequence[tuple[str, dict]]) -> Figure:
         list(legend.values()),
         list(legend),
         loc="outside lower center",
-        ncol=max(len(legend), 1),
+        ncol=min(max(len(legend), 1), 3),  # long labels: two rows rather than cut off
         fontsize=8,
         title="pale and hatched: held, not fitted",
         title_fontsize=7,

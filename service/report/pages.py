@@ -14,12 +14,14 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from collections.abc import Callable
 from importlib.util import find_spec
 from pathlib import Path
 from typing import Annotated, Any
 from urllib.parse import urlencode
 
+import matplotlib
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse, Response
 from fastapi.templating import Jinja2Templates
@@ -141,7 +143,7 @@ def _newest_refit(job: JobRecord, store: JobStore) -> str:
     """What a sweep's law figures depend on besides its runs: its newest refit."""
     if job.process != "sweep":
         return ""
-    fits = data.fit_law_jobs(store, job.id)
+    fits = data.fit_law_jobs(store, job.id, limit=1)
     return fits[0].id if fits else "no refit"
 
 
@@ -162,22 +164,44 @@ FIGURES: dict[str, tuple[tuple[str, ...], Draw, DependsOn]] = {
     "calibration": (("sweep", "fit-law"), _calibration, _newest_refit),
 }
 
-#: the code that picks and draws the figures: a cached figure drawn by other
-#: code (an earlier release) is drawn again
-_PLOTS = find_spec("floclab.engine.plots")  # its source, without importing it here
-_DRAWN_BY = hashlib.sha256(
-    b"".join(
-        Path(origin).read_bytes()
-        for origin in (data.__file__, figures.__file__, _PLOTS and _PLOTS.origin)
-        if origin
-    )
-).hexdigest()
+
+def _drawn_by() -> str:
+    """A hash of everything a figure is drawn by besides its job: the code that picks
+    and draws it (this package, the engine with its laws and calibration, the
+    sweep tables), the shipped data it compares with (the campaign's laws, the
+    default calibrations) and matplotlib's version. A cached figure drawn by
+    anything else (an earlier release, another matplotlib) is drawn again."""
+    sources = [Path(__file__).parent, Path(data.__file__).parents[1] / "sweep_results.py"]
+    engine = find_spec("floclab.engine")
+    if engine is not None and engine.origin:
+        root = Path(engine.origin).parent
+        sources += [root, root / "laws", root / "data"]
+    digest = hashlib.sha256(matplotlib.__version__.encode())
+    for source in sources:
+        files = (
+            sorted(source.glob("*.py")) + sorted(source.glob("*.json"))
+            if source.is_dir()
+            else [source]
+        )
+        for path in files:
+            digest.update(path.name.encode() + path.read_bytes())
+    return digest.hexdigest()
+
+
+_DRAWN_BY = _drawn_by()
 
 
 def _cache_file(folder: Path, name: str, depends_on: str) -> Path:
     """The file of a finished job's figure, named by everything it was drawn from."""
     stamp = hashlib.sha256(f"{_DRAWN_BY} {depends_on}".encode()).hexdigest()[:16]
     return folder / f"report-{name}-{stamp}.png"
+
+
+def _stale_files(folder: Path, name: str, current: Path) -> list[Path]:
+    """This figure's other cached files: drawn from what has changed since (and the
+    unstamped file of releases before the stamp)."""
+    stamped = re.compile(rf"report-{re.escape(name)}(-[0-9a-f]{{16}})?\.png")
+    return [p for p in folder.glob("report-*.png") if stamped.fullmatch(p.name) and p != current]
 
 
 @router.get(
@@ -198,11 +222,12 @@ def figure(job: JobDep, name: str, store: StoreDep, settings: SettingsDep) -> Re
         return Response(draw(job, store, Path(settings.data_dir)), media_type="image/png")
     folder = storage.plots_dir(settings.data_dir, job.id)
     cached = _cache_file(folder, name, depends_on(job, store))
-    if cached.is_file():
+    try:
         return Response(cached.read_bytes(), media_type="image/png")
+    except FileNotFoundError:  # not drawn yet (or removed meanwhile as stale): draw it
+        pass
     png = draw(job, store, Path(settings.data_dir))
     storage.write_atomic(cached, png)
-    for stale in folder.glob(f"report-{name}*.png"):  # drawn from what has changed since
-        if stale != cached:
-            stale.unlink(missing_ok=True)
+    for stale in _stale_files(folder, name, cached):
+        stale.unlink(missing_ok=True)
     return Response(png, media_type="image/png")

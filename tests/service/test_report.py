@@ -148,7 +148,7 @@ def test_run_page_shows_the_scene_as_the_engine_ran_it(server, jobs, browser):
     assert table["N"] == ("16", "given")
     assert table["T_c"] == (f"{scene.contact_time:.6g}", "default for this scene")
     assert table["dt"] == (f"{scene.time_step:.6g}", "default for this scene")
-    assert table["time steps"][0] == str(scene.n_steps)
+    assert table["time steps"] == (str(scene.n_steps), "done")
     assert not [name for name, (value, _) in table.items() if value in ("None", "", "–")]
 
 
@@ -303,6 +303,19 @@ def test_a_refit_after_the_page_was_seen_redraws_the_sweeps_law_figures(server, 
     assert after["deviation"] != before["deviation"]
     assert after["exponents"] != before["exponents"]  # this refit's intervals (10 resamples)
     assert after["equilibrium"] == before["equilibrium"]  # the runs did not change
+    # the store's query for a sweep's refits (json_each over the fit's job_ids) finds
+    # both, newest first, as filtering every fit-law job by hand does
+    from floclab.service.queue import JobStore
+    from floclab.service.report import data
+
+    store = JobStore(f"sqlite:///{server.data_dir / 'floclab.sqlite'}")
+    try:
+        fits = data.fit_law_jobs(store, jobs["sweep"])
+        every, _ = store.list(status="successful", process="fit-law", limit=1000)
+    finally:
+        store.close()
+    assert [j.id for j in fits] == [fit["jobID"], jobs["fit"]]
+    assert [j.id for j in fits] == [j.id for j in every if jobs["sweep"] in j.inputs["job_ids"]]
     # the figures drawn from the earlier refit are gone, not kept beside the new ones
     plots = [p.name for p in server.data_dir.rglob("report-*.png") if jobs["sweep"] in str(p)]
     assert sorted(name.split("-")[1] for name in plots) == sorted(names), plots

@@ -56,6 +56,18 @@ SWEEPS = {
         St=[0.08, 0.1, 0.13, 0.17, 0.2],
         t_char=[9.0, 10.0, 12.0, None, 15.0],
     ),
+    # between one and two decades: one decade tick in view, or none
+    "1.5 decades": _points(
+        Co=[2.5e-4, 4e-4, 9e-4, 2e-3, 6e-3],
+        St=[0.05, 0.1, 0.3, 0.8, 1.5],
+        t_char=[9.0, 20.0, 45.0, None, 70.0],
+    ),
+    # within a factor of 1.6: no 1-2-5 tick, or one
+    "very narrow": _points(
+        Co=[1.2e-3, 1.4e-3, 1.6e-3, 1.9e-3],
+        St=[0.1, 0.12, 0.14, 0.16],
+        t_char=[11.0, 12.0, 13.0, 14.0],
+    ),
     # the whole of Table 1
     "Table 1": _points(
         Co=np.geomspace(1.5e-4, 2.5e-2, 9),
@@ -134,15 +146,21 @@ def test_fig4_t_char_panels_span_the_parameters_of_the_panels_above():
     assert top_co.get_xlim()[0] < min(co) and max(co) < top_co.get_xlim()[1]
 
 
-def test_exponents_legend_covers_no_panel():
+@pytest.mark.parametrize("refit", [False, True])
+def test_exponents_legend_covers_no_panel(refit):
     laws = data.shipped_laws()
     assert len(laws) == 4  # paper, one-at-a-time, hypercube, floclab
+    if refit:  # a sweep's page adds its own refit, with the longest label
+        laws.append(("refit of this sweep (1500 runs)", laws[2][1]))
     fig = figures.exponents_figure(laws)
     renderer = _drawn(fig)
     (legend,) = fig.legends
     box = legend.get_window_extent(renderer)
     for ax in fig.axes:
         assert not box.overlaps(ax.get_window_extent(renderer)), ax.get_title()
+    # and the whole legend is inside the figure's width (nothing cut off at its sides)
+    inches = box.transformed(fig.dpi_scale_trans.inverted())
+    assert 0 <= inches.x0 and inches.x1 <= fig.get_figwidth(), (inches, fig.get_figwidth())
     texts = [t.get_text() for t in legend.get_texts()]
     assert texts == [label for label, _ in laws]  # every law named once, in order
     assert _overlapping_tick_labels(fig) == []
@@ -163,7 +181,7 @@ def test_a_run_page_shows_the_numerics_the_engine_resolved_not_none():
     assert rows["dt"] == (scene.time_step, "default for this scene")
     # spheres in a layer one diameter deep (docs/model.md): phi = N pi D^2 / (6 Lx Ly)
     assert rows["phi"] == (pytest.approx(16 * np.pi * 0.1**2 / (6 * 4.0)), "default for this scene")
-    assert rows["time steps"] == (scene.n_steps, "of the run")
+    assert rows["time steps"] == (scene.n_steps, "planned")
     assert rows["skin"] == (0.3, "default")
     assert all(value is not None for value, _ in rows.values())
     # every field of the scene is there, once
@@ -193,6 +211,21 @@ def test_with_dt_given_the_steps_per_collision_are_shown_unused():
     assert rows["dt"] == (1e-3, "given")
     assert rows["substeps"] == (None, "not used: dt given")
     assert rows["time steps"][0] == 1000
+
+
+def test_a_finished_run_shows_what_it_did_where_todays_defaults_differ():
+    inputs = {"N": 16, "t_end": 12.0}
+    scene = Scene.model_validate(inputs)
+    # as today's defaults ran it: the resolved values stand, the steps are the run's
+    stats = {"dt": scene.time_step, "steps": scene.n_steps}
+    same = {k: (v, o) for k, v, o in data.scene_rows(inputs, stats)}
+    assert same["dt"] == (scene.time_step, "default for this scene")
+    assert same["time steps"] == (scene.n_steps, "done")
+    # run by an earlier release's defaults (T_c = 0.04 D, 10 steps: dt = 4e-4)
+    older = {k: (v, o) for k, v, o in data.scene_rows(inputs, {"dt": 4e-4, "steps": 30000})}
+    assert older["dt"] == (4e-4, "as the run used")
+    assert older["time steps"] == (30000, "done")
+    assert older["T_c"] == (scene.contact_time, "today's default (this run used another dt)")
 
 
 def test_inputs_the_scene_no_longer_accepts_are_shown_as_stored():
@@ -253,3 +286,41 @@ def test_a_laws_own_calibration_is_fitted_as_the_shipped_defaults_were():
     for name in ("a1", "a2"):
         assert mine["coefficients"][name] == pytest.approx(stored["coefficients"][name], rel=1e-6)
     assert mine["residual_rms_um"] == pytest.approx(stored["residual_rms_um"], rel=1e-6)
+
+
+def test_a_law_that_cannot_be_calibrated_leaves_the_defaults_drawn(caplog):
+    # a fit-law job whose law this release cannot read (an older schema's body):
+    # the figure still has the four stored defaults, and the log says why
+    from types import SimpleNamespace
+
+    from floclab.engine import shipped
+
+    stored = {c["id"]: c for c in shipped.calibrations()}
+    store = SimpleNamespace(calibrations=SimpleNamespace(get=stored.get))
+    job = SimpleNamespace(process="fit-law", outputs={"law": {"id": "old", "n_max": {}}})
+    with caplog.at_level("WARNING"):
+        results = data.calibrated_laws(store, job)
+    assert [r["label"] for r in results] == [name for _, name in data.LAB_CALIBRATIONS]
+    assert "this fit's law not calibrated" in caplog.text
+
+
+# ------------------------------------------------------------ figure cache
+def test_a_figures_stale_files_are_its_own_only(tmp_path):
+    from floclab.service.report import pages
+
+    current = pages._cache_file(tmp_path, "deviation", "no refit")
+    names = [
+        current.name,
+        "report-deviation-0123456789abcdef.png",  # drawn from an earlier refit
+        "report-deviation.png",  # a release before the stamp
+        "report-deviation-extra-0123456789abcdef.png",  # another figure's name
+        "report-exponents-0123456789abcdef.png",
+        ".report-deviation-0123456789abcdef.png.tmp",  # a write in progress
+    ]
+    for name in names:
+        (tmp_path / name).write_bytes(b"png")
+    stale = sorted(p.name for p in pages._stale_files(tmp_path, "deviation", current))
+    assert stale == ["report-deviation-0123456789abcdef.png", "report-deviation.png"]
+    # what a figure is drawn from names its file: another refit, another file
+    assert pages._cache_file(tmp_path, "deviation", "a refit") != current
+    assert pages._cache_file(tmp_path, "deviation", "no refit") == current
