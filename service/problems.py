@@ -28,7 +28,7 @@ from typing import Any
 
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -268,7 +268,7 @@ def from_exception(exc: Exception) -> Problem:
 def install(app: FastAPI) -> None:
     """Register the handler that turns every error into problem+json (see MAPPING)."""
 
-    async def handler(request: Request, exc: Exception) -> JSONResponse:
+    async def handler(request: Request, exc: Exception) -> Response:
         problem = from_exception(exc)
         if problem.status >= 500 and "errorId" in problem.extensions:
             log.error(
@@ -279,6 +279,12 @@ def install(app: FastAPI) -> None:
                 request.url.path,
                 exc_info=exc,
             )
+        from .html import problem_page, wants_html  # the pages load templates: lazily
+
+        if wants_html(request) and request.method in ("GET", "HEAD"):
+            # a person followed a link: the same status, as a page (?f=json: the document)
+            body = problem.body(request.url.path)
+            return problem_page(request, body, problem.status, problem.headers)
         return response(problem, request.url.path)
 
     for cls in (*MAPPING, Exception):

@@ -10,7 +10,9 @@ offer both call it:
 * ``/processes`` and ``/processes/{id}`` - the process list and one
   process's inputs and outputs (:func:`processes_page`, :func:`process_page`);
 * ``/jobs/{id}`` and ``/jobs/{id}/results`` - the report's page of that job
-  (:mod:`floclab.service.report`), which shows its status and results.
+  (:mod:`floclab.service.report`), which shows its status and results;
+* every error (a problem document, :mod:`floclab.service.problems`) - the
+  same status with a page that says what went wrong (:func:`problem_page`).
 
 Templates live in ``templates/`` (package data) and extend the report's
 ``base.html`` (one look, one navigation bar): both folders are on one Jinja2
@@ -71,6 +73,20 @@ def wants_html(request: Request) -> bool:
 
 def render(request: Request, template: str, **context: Any) -> HTMLResponse:
     return TEMPLATES.TemplateResponse(request, template, context)
+
+
+def problem_page(
+    request: Request, body: dict[str, Any], status: int, headers: dict
+) -> HTMLResponse:
+    """A problem document (service.problems) as a page, for a person's browser: the
+    same status and headers, its title and detail (which lists the input errors),
+    and the way back."""
+    url = request.url.include_query_params(f="json")  # the same request, answered as JSON
+    as_json = f"{url.path}?{url.query}"
+    response = render(request, "problem.html", problem=body, as_json=as_json)
+    response.status_code = status
+    response.headers.update(headers)
+    return response
 
 
 def landing_page(request: Request, landing: Any) -> HTMLResponse:

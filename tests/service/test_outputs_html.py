@@ -9,9 +9,12 @@ and is tested end to end with OWSLib (tests/service/test_ogc_clients.py).
 
 from __future__ import annotations
 
+import re
+
 import pytest
 from floclab.service.html import wants_html
 from floclab.service.processes import PROCESSES
+from markupsafe import escape
 from starlette.requests import Request
 from test_api import (
     ASYNC,
@@ -153,3 +156,38 @@ def test_html_pages_for_a_browser(client):
     page = client.get("/processes?f=html").text
     for process_id in PROCESSES:
         assert f'href="/processes/{process_id}"' in page
+
+
+@pytest.mark.parametrize(
+    ("path", "status", "says"),
+    [
+        ("/jobs/no-such-id", 404, "there is no job 'no-such-id'"),
+        ("/report/jobs/no-such-id", 404, "there is no job 'no-such-id'"),
+        ("/jobs?limit=abc", 422, "query.limit"),
+        ("/processes/no-such-process", 404, "no-such-process"),
+    ],
+)
+def test_a_browser_gets_an_error_as_a_page_with_the_same_status(client, path, status, says):
+    page = client.get(path, headers={"Accept": BROWSER})
+    assert page.status_code == status
+    assert page.headers["content-type"].startswith("text/html")
+    document = assert_problem(client.get(path), status)  # a program still gets the document
+    assert f"<h1>{status} {document['title']}</h1>" in page.text
+    assert str(escape(says)) in page.text and says in document["detail"]
+    # the page's own link to the JSON answer (the same request, f=json) gives the document
+    (link,) = re.findall(r'<a href="([^"]*)">with <code>f=json</code></a>', page.text)
+    link = link.replace("&amp;", "&")
+    assert assert_problem(client.get(link, headers={"Accept": BROWSER}), status) == document
+    assert 'href="/report"' in page.text
+
+
+def test_errors_stay_documents_for_programs_and_for_posts(client):
+    # curl and OWSLib send */*; a form post from a page is not a link to show
+    assert_problem(client.get("/jobs/no-such-id", headers={"Accept": "*/*"}), 404)
+    assert_problem(client.get("/jobs/no-such-id?f=json", headers={"Accept": BROWSER}), 404)
+    r = client.post(
+        "/processes/simulate/execution",
+        headers={"Accept": BROWSER, "Content-Type": "application/json"},
+        content=b'{"inputs": {"N": -1}}',
+    )
+    assert_problem(r, 422)

@@ -319,3 +319,19 @@ def test_a_refit_after_the_page_was_seen_redraws_the_sweeps_law_figures(server, 
     # the figures drawn from the earlier refit are gone, not kept beside the new ones
     plots = [p.name for p in server.data_dir.rglob("report-*.png") if jobs["sweep"] in str(p)]
     assert sorted(name.split("-")[1] for name in plots) == sorted(names), plots
+
+
+def test_a_stale_link_shows_a_page_that_says_so(server, browser):
+    browser.get(f"{server.url}/report/jobs/0000dead-0000-0000-0000-000000000000")
+    assert browser.title == "floclab: No such job"
+    heading = browser.execute_script("return document.querySelector('h1').textContent")
+    assert heading == "404 No such job"
+    links = browser.execute_script(
+        "return Array.from(document.querySelectorAll('a[href]')).map(a => a.href)"
+    )
+    with httpx.Client(timeout=60) as http:
+        answers = {url: http.get(url) for url in links}
+    as_json = [r for url, r in answers.items() if "f=json" in url]
+    assert len(as_json) == 1 and as_json[0].status_code == 404
+    assert as_json[0].json()["title"] == "No such job"
+    assert all(r.status_code == 200 for url, r in answers.items() if "f=json" not in url)
