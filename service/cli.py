@@ -306,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    import httpx
+
     from .client import ApiError
 
     try:
@@ -315,6 +317,28 @@ def main(argv: list[str] | None = None) -> int:
         for err in exc.problem.get("errors") or []:
             print(f"  {err['field']}: {err['message']}", file=sys.stderr)
         return 2
+    except httpx.TransportError as exc:  # no answer at all: a service that is not there
+        url = _service_of(exc) or getattr(args, "url", None) or "the service's URL"
+        reason = str(exc) or type(exc).__name__
+        print(
+            f"floclab: cannot reach the service at {url}: {reason}\n"
+            "  is `floclab serve` running there? (--url, or FLOCLAB_URL, names another)",
+            file=sys.stderr,
+        )
+        return UNREACHABLE
+
+
+#: exit status when the service does not answer (2: it answered with an error)
+UNREACHABLE = 3
+
+
+def _service_of(exc: Exception) -> str | None:
+    """scheme://host:port of the request that got no answer (None if httpx has none)."""
+    try:
+        url = exc.request.url  # type: ignore[attr-defined]
+    except (AttributeError, RuntimeError):  # httpx raises RuntimeError when it was not set
+        return None
+    return f"{url.scheme}://{url.netloc.decode()}"
 
 
 if __name__ == "__main__":

@@ -346,6 +346,19 @@ def test_cli_submit_sweep_status_against_the_server(server, tmp_path):
     )
 
 
+@pytest.mark.parametrize("command", [["status"], ["submit", "SCENE"], ["dismiss", "some-id"]])
+def test_the_cli_says_when_no_service_answers(tmp_path, command):
+    """A port nothing listens on (a free loopback port): one clear line and exit status 3
+    (2 is an answer with an error), not httpx's traceback."""
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps(SCENE))
+    url = f"http://127.0.0.1:{free_port()}"
+    done = floclab(*[str(scene) if a == "SCENE" else a for a in command], url=url, timeout=60)
+    assert done.returncode == 3, (done.returncode, done.stderr)
+    assert done.stderr.startswith(f"floclab: cannot reach the service at {url}: ")
+    assert "floclab serve" in done.stderr and "Traceback" not in done.stderr
+
+
 def test_bench_api_against_the_server(server):
     """wrk against the live server: figures for each level, the server's CPU from /proc,
     and the queue start time of its idle workers."""
