@@ -65,6 +65,10 @@ class JobWatcher:
         entry = self._jobs.get(record.id)
         if entry is None:
             entry = self._jobs[record.id] = _Followed(record)
+            # the follower's record may be older than the database: a commit that a
+            # tick saw while nobody followed this job is not news to the version
+            # check any more, so the next tick reads the followed jobs regardless
+            self._version = None
         elif entry.record.updated < record.updated:
             entry.record = record
         if entry.record.updated != record.updated or entry.record.status != record.status:

@@ -101,6 +101,25 @@ def test_a_wait_times_out_without_a_change_and_sees_a_change_made_before_it(stor
     assert asyncio.run(scenario()).status == "dismissed"
 
 
+def test_a_change_a_tick_saw_while_nobody_followed_still_reaches_a_later_follower(store):
+    """The race behind a rare CI failure of the test above: the poller, still running
+    after the last follower left, consumed the commit's data_version change; a new
+    follower with the older record must still get the job as it is now."""
+    job, _ = store.submit("simulate", {"seed": 4})
+
+    async def scenario():
+        watcher = JobWatcher(store)
+        assert await watcher.wait(job, timeout=0.3, interval=TICK) is None
+        await asyncio.to_thread(store.dismiss, job.id)
+        # a tick of the poller between the commit and the next follower
+        assert await asyncio.to_thread(watcher._changed_since_last_tick)
+        record = await asyncio.wait_for(watcher.wait(job, timeout=5, interval=TICK), 5)
+        watcher.close()
+        return record
+
+    assert asyncio.run(scenario()).status == "dismissed"
+
+
 def test_event_stream_over_http_follows_the_job_to_its_end(tmp_path):
     settings = Settings(data_dir=tmp_path / "data", workers=0)
     with TestClient(create_app(settings)) as client:
