@@ -53,6 +53,7 @@ from sqlalchemy import (
     func,
     insert,
     select,
+    text,
     tuple_,
     update,
 )
@@ -370,6 +371,12 @@ class _SQLiteReads:
 #: the columns of a job row as :meth:`JobStore.submit` inserts them
 _INSERT_FIELDS = [*_RECORD_FIELDS, "request_hash", "content_key"]
 _INSERT_SQL = f"INSERT INTO jobs ({', '.join(_INSERT_FIELDS)}) VALUES ({', '.join('?' * len(_INSERT_FIELDS))})"
+#: the fit-law jobs of a sweep (JobStore.fits_of)
+_FITS_OF = text(
+    "SELECT id FROM jobs WHERE process = 'fit-law' AND status = 'successful' AND EXISTS "
+    "(SELECT 1 FROM json_each(jobs.inputs, '$.job_ids') AS run WHERE run.value = :sweep) "
+    "ORDER BY created DESC, id LIMIT :n"
+)
 #: PRAGMA synchronous answers with a number
 _SYNCHRONOUS_NAMES = {0: "OFF", 1: "NORMAL", 2: "FULL", 3: "EXTRA"}
 
@@ -949,6 +956,19 @@ class JobStore:
                 select(Job).where(Job.parent_id == parent_id).order_by(Job.created, Job.id)
             ).all()
             return [_record(j) for j in rows]
+
+    def fits_of(self, sweep_id: str, limit: int) -> builtins.list[JobRecord]:
+        """Successful fit-law jobs naming ``sweep_id`` among their ``job_ids``, newest
+        first, at most ``limit``. On SQLite the (process, status, created, id) index
+        gives the order and json_each the match, so the newest costs one row however
+        many fits the store holds; elsewhere the newest thousand fits are filtered here."""
+        if self.engine.dialect.name == "sqlite":
+            with self.engine.connect() as conn:
+                ids = [row[0] for row in conn.execute(_FITS_OF, {"sweep": sweep_id, "n": limit})]
+            found = self.get_many(ids)
+            return [found[i] for i in ids if i in found]
+        jobs, _ = self.list(status=SUCCESSFUL, process="fit-law", limit=1000)
+        return [j for j in jobs if sweep_id in (j.inputs.get("job_ids") or [])][:limit]
 
     def counts(self) -> dict[str, int]:
         """Number of jobs in each state (for /health)."""

@@ -12,9 +12,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from sqlalchemy import text
-
 from .. import problems, storage, sweep_results
 from ..queue import JobRecord, JobStore
 from . import figures
@@ -180,26 +177,10 @@ def points(table: dict[str, Any], records: list[dict[str, Any]]) -> list[dict[st
 #: the most refits of one sweep a page lists
 MAX_FITS = 100
 
-#: successful fit-law jobs naming a sweep among their job_ids, newest first: the
-#: (process, status, created, id) index gives the order, json_each the match, so
-#: the newest refit costs one row however many fits the store holds (SQLite)
-_FITS_OF = text(
-    "SELECT id FROM jobs WHERE process = 'fit-law' AND status = 'successful' AND EXISTS "
-    "(SELECT 1 FROM json_each(jobs.inputs, '$.job_ids') AS run WHERE run.value = :sweep) "
-    "ORDER BY created DESC, id LIMIT :n"
-)
-
 
 def fit_law_jobs(store: JobStore, sweep_id: str, limit: int = MAX_FITS) -> list[JobRecord]:
     """Successful fit-law jobs whose inputs name this sweep, newest first (at most ``limit``)."""
-    if store.engine.dialect.name == "sqlite":
-        with store.engine.connect() as conn:
-            ids = [row[0] for row in conn.execute(_FITS_OF, {"sweep": sweep_id, "n": limit})]
-        found = store.get_many(ids)
-        return [found[i] for i in ids if i in found]
-    # other databases: the newest thousand fits, filtered here
-    jobs, _ = store.list(status="successful", process="fit-law", limit=1000)
-    return [j for j in jobs if sweep_id in (j.inputs.get("job_ids") or [])][:limit]
+    return store.fits_of(sweep_id, limit)
 
 
 def sweep_view(store: JobStore, job: JobRecord) -> dict[str, Any]:
@@ -350,7 +331,7 @@ def calibrated_laws(store: JobStore, job: JobRecord) -> list[dict]:
     if own is not None:
         try:
             result = lab_calibration(own)
-        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        except (ValueError, ArithmeticError) as exc:  # LinAlgError is a ValueError
             # a law this version cannot evaluate (an older schema's body) or fit:
             # the defaults are still worth a figure; the page's log says why
             log.warning("report: %s not calibrated on the lab series: %s", label, exc)
