@@ -86,10 +86,35 @@ def browser():
     driver.quit()
 
 
+def _load(browser, url: str, ready: str = "true", timeout: float = 30.0) -> None:
+    """Open ``url`` and wait, bounded, until the document has loaded and the script
+    ``ready`` (an expression) is true; on a timeout, fail with what the browser shows.
+
+    ``get`` alone waited for the load event in every local run, but once in a CI
+    run (after a window resize) the next script found no table rows on the job
+    index; the wait makes the test read the page it asked for, and the message says
+    what the browser held if it never arrives (an error page, another URL).
+    """
+    from selenium.common.exceptions import TimeoutException
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    browser.get(url)
+    condition = f"return document.readyState === 'complete' && Boolean({ready})"
+    try:
+        WebDriverWait(browser, timeout, poll_frequency=0.1).until(
+            lambda b: b.execute_script(condition)
+        )
+    except TimeoutException:
+        text = browser.execute_script("return document.body ? document.body.innerText : ''")
+        pytest.fail(
+            f"{url}: not ready after {timeout} s ({ready}); the browser shows "
+            f"{browser.current_url!r}, title {browser.title!r}: {text[:500]!r}"
+        )
+
+
 def _check_page(browser, base: str, path: str) -> dict:
     """Open ``path``; assert no console error, every image rendered, every link 200."""
-    browser.get(base + path)
-    browser.execute_script("return document.readyState")  # wait for the load event
+    _load(browser, base + path)
     errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
     assert not errors, f"{path}: console errors {errors}"
     images = browser.execute_script(
@@ -138,7 +163,9 @@ def test_run_page_shows_fit_and_size_distribution(server, jobs, browser):
 def test_run_page_shows_the_scene_as_the_engine_ran_it(server, jobs, browser):
     from floclab.engine.scene import Scene
 
-    browser.get(f"{server.url}/report/jobs/{jobs['run']}")
+    _load(
+        browser, f"{server.url}/report/jobs/{jobs['run']}", "document.querySelector('table.scene')"
+    )
     rows = browser.execute_script(
         "return Array.from(document.querySelectorAll('table.scene tr'))"
         ".slice(1).map(r => Array.from(r.children).map(c => c.textContent.trim()))"
@@ -156,7 +183,7 @@ def test_job_index_rows_keep_progress_and_time_on_one_line(server, jobs, browser
     # a narrow window is where a table squeezes its cells into several lines
     browser.set_window_size(900, 800)
     try:
-        browser.get(f"{server.url}/report")
+        _load(browser, f"{server.url}/report", "document.querySelectorAll('tr').length > 1")
         lines = browser.execute_script(
             """return Array.from(document.querySelectorAll('tr')).slice(1).map(row => {
                  const cells = row.children;
