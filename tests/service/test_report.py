@@ -349,7 +349,11 @@ def test_a_refit_after_the_page_was_seen_redraws_the_sweeps_law_figures(server, 
 
 
 def test_a_stale_link_shows_a_page_that_says_so(server, browser):
-    browser.get(f"{server.url}/report/jobs/0000dead-0000-0000-0000-000000000000")
+    _load(
+        browser,
+        f"{server.url}/report/jobs/0000dead-0000-0000-0000-000000000000",
+        "document.querySelector('h1')",
+    )
     assert browser.title == "floclab: No such job"
     heading = browser.execute_script("return document.querySelector('h1').textContent")
     assert heading == "404 No such job"
