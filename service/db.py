@@ -102,6 +102,11 @@ class Base(DeclarativeBase):
 
 #: the condition of the partial parent indexes: jobs that are runs of a sweep
 _RUNS = text("parent_id IS NOT NULL")
+#: the jobs a new run may take the outputs of (JobStore._reuse_finished): the
+#: condition of their partial index, which the reuse query states word for word.
+#: As a literal: with the status a bound parameter SQLite can use the index only by
+#: preparing the statement again at each execution (16 against 2.7 us a lookup)
+REUSABLE = text(f"status = '{SUCCESSFUL}' AND content_key IS NOT NULL")
 
 
 class Job(Base):
@@ -136,8 +141,9 @@ class Job(Base):
     finished: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
     updated: Mapped[dt.datetime] = mapped_column(UTCDateTime)
     #: simulate jobs: hash of the canonical scene and engine version
-    #: (floclab.service.reuse.content_key); a run with the key of a successful
-    #: job takes its outputs instead of running again
+    #: (floclab.service.reuse.content_key), set when the run succeeds (sweep
+    #: runs: when spawned); a run with the key of a successful job takes its
+    #: outputs instead of running again
     content_key: Mapped[str | None] = mapped_column(String(64), nullable=True)
 
     # One index per filter set of the job lists, in the lists' order (created,
@@ -160,8 +166,15 @@ class Job(Base):
             "id",
             sqlite_where=_RUNS,
         ),
-        # reuse: the successful job with a content key (migration 0003)
-        Index("ix_jobs_content_key_status", "content_key", "status"),
+        # reuse: the earliest successful job of a content key; only successful
+        # runs with a key are in it (migrations 0003, 0005)
+        Index(
+            "ix_jobs_content_key_successful",
+            "content_key",
+            "finished",
+            "id",
+            sqlite_where=REUSABLE,
+        ),
     )
 
 

@@ -199,8 +199,6 @@ class Submission:
     idempotency_key: str | None = None
     parent_id: str | None = None
     max_attempts: int | None = None
-    #: the inputs validated as the process's model, if the caller has them
-    model: Any = None
 
 
 def _values(value: str | Iterable[str] | None) -> list[str] | None:
@@ -517,6 +515,19 @@ def _record(job: Job) -> JobRecord:
     )
 
 
+def _ran_key(job: Job) -> str | None:
+    """The content key of a job that has just succeeded: its scene and the engine
+    version of this process, the one that ran it (or, with Dask, the one its
+    workers must share). Set here rather than at submission because only
+    successful jobs are ever looked up by key (``_reuse_finished``), and a job
+    queued before an upgrade runs on the new engine: a key from its submission
+    would name the old one, so a downgraded service would take the new engine's
+    run for its own. It also keeps the key's hashing off the submission's path."""
+    from .reuse import key_of
+
+    return key_of(job.process, job.inputs)
+
+
 def request_hash(process: str, inputs: dict, parent_id: str | None = None) -> str:
     """Stable hash of a request, to tell a retry from a different request."""
     blob = json.dumps([process, inputs, parent_id], sort_keys=True, separators=(",", ":"))
@@ -621,13 +632,8 @@ class JobStore:
         idempotency_key: str | None = None,
         parent_id: str | None = None,
         max_attempts: int | None = None,
-        model: Any = None,
     ) -> tuple[JobRecord, bool]:
         """Queue a job; returns ``(record, created)``.
-
-        ``model``: the inputs already validated as the process's model (the
-        API has them), which the content key then reads instead of
-        validating ``inputs`` again.
 
         With an ``idempotency_key``: the same key and the same request give
         back the first job (``created`` False); the same key with a different
@@ -635,7 +641,7 @@ class JobStore:
         :data:`CHILD_KEY_PREFIX` belong to sweep children
         (:class:`ReservedIdempotencyKey`).
         """
-        submission = Submission(process, inputs, idempotency_key, parent_id, max_attempts, model)
+        submission = Submission(process, inputs, idempotency_key, parent_id, max_attempts)
         outcome = self.submit_many([submission])[0]
         if isinstance(outcome, Exception):
             raise outcome
@@ -707,8 +713,6 @@ class JobStore:
         if key is not None and key.startswith(CHILD_KEY_PREFIX):
             raise ReservedIdempotencyKey(key)
         process, inputs = submission.process, submission.inputs
-        from .reuse import key_of
-
         now = utcnow()
         return {
             "id": str(uuid.uuid4()),
@@ -729,10 +733,8 @@ class JobStore:
             "started": None,
             "finished": None,
             "updated": now,
-            # simulate jobs: reuse of finished runs
-            "content_key": key_of(
-                process, inputs if submission.model is None else submission.model
-            ),
+            # set when the run succeeds, by the engine that ran it (_finish)
+            "content_key": None,
         }
 
     def _submit_cores(
@@ -1125,6 +1127,7 @@ class JobStore:
             job.message = message
             if status == SUCCESSFUL:
                 job.progress = 100.0
+                job.content_key = _ran_key(job)
             job.finished = now
             job.updated = now
             job.lease_expires = None
@@ -1272,7 +1275,8 @@ class JobStore:
 
         source = s.scalar(
             select(Job)
-            .where(Job.content_key == job.content_key, Job.status == SUCCESSFUL)
+            # the partial index's condition, word for word (migration 0005)
+            .where(Job.content_key == job.content_key, db.REUSABLE)
             .order_by(Job.finished, Job.id)
             .limit(1)
         )

@@ -8,7 +8,10 @@ run uses (N from phi, T_c, dt, output_interval, u_in_floor), dumped as JSON
 with sorted keys, together with the engine version. Two requests that run
 the same computation get the same key, whatever defaults they spelled out.
 
-Simulate jobs store their key (``jobs.content_key``, indexed). A sweep child
+A simulate job stores its key when it succeeds (``jobs.content_key``, in a
+partial index of the successful runs; ``JobStore._finish``), computed by the
+engine that ran it: a run queued before an upgrade is keyed by the engine it
+ran on, not the one it was submitted to. A sweep child
 whose key matches a successful simulate job takes that job's outputs at
 once, without being queued: its trajectory is a hard link to the finished
 job's file (a copy when the file system cannot link), and its outputs (and

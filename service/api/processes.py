@@ -429,9 +429,7 @@ async def queue(
 ) -> tuple[JobRecord, bool]:
     """Queue the job of a checked execution: ``(record, created)`` once it is committed,
     with the other submissions waiting for the write thread (:mod:`.submissions`)."""
-    submission = Submission(
-        process.id, execution.inputs, idempotency_key=idempotency_key, model=execution.model
-    )
+    submission = Submission(process.id, execution.inputs, idempotency_key=idempotency_key)
     return await state.submissions.submit(submission)
 
 

@@ -83,14 +83,90 @@ def test_content_key_resolves_defaults_and_separates_runs():
     assert reuse.key_of("simulate", {"N": -1}) is None  # invalid: no key, nothing reused
 
 
-def test_submit_stores_the_content_key(store):
-    job, _ = store.submit("simulate", {"N": 12, "seed": 3})
+def test_the_content_key_is_set_when_the_run_succeeds_by_the_engine_that_ran_it(
+    store, tmp_path, monkeypatch
+):
+    """A run queued before an upgrade and run after it is keyed by the new engine.
+
+    With the key taken at submission (before), it named the old version: after a
+    downgrade, a sweep would have taken the new engine's run for the old one's."""
+    import floclab.engine
     from sqlalchemy import select
     from sqlalchemy.orm import Session
 
-    with Session(store.engine) as s:
-        key = s.scalar(select(db.Job.content_key).where(db.Job.id == job.id))
-    assert key == reuse.content_key({"N": 12, "seed": 3})
+    def key_in_db(job_id):
+        with Session(store.engine) as s:
+            return s.scalar(select(db.Job.content_key).where(db.Job.id == job_id))
+
+    scene = {"N": 12, "t_end": 4.0, "seed": 3}
+    old_key = reuse.content_key(scene)
+    job, _ = store.submit("simulate", scene)
+    assert key_in_db(job.id) is None  # queued: no key (only successful runs are looked up)
+    monkeypatch.setattr(floclab.engine, "__version__", "99.0.0-upgraded")
+    new_key = reuse.content_key(scene)
+    assert new_key != old_key
+    traj = storage.trajectory_path(tmp_path, job.id)
+    traj.parent.mkdir(parents=True)
+    traj.write_bytes(b"trajectory bytes")
+    _finish(store, job, {"summary": {"n_f_min": 3.0}, "trajectory": f"x/{job.id}.h5"})
+    assert key_in_db(job.id) == new_key
+    failed, _ = store.submit("simulate", {**scene, "seed": 4})
+    assert store.claim("w").id == failed.id and store.fail(failed.id, "w", "boom")
+    assert key_in_db(failed.id) is None  # a failed run is never reused: no key
+
+    def sweep_run_status() -> str:
+        sweep, _ = store.submit("sweep", {})
+        assert store.claim("w").id == sweep.id
+        (child,) = store.spawn_children(
+            sweep.id,
+            "w",
+            [("simulate", scene)],
+            reuse=lambda src, dst: reuse.link_trajectory(tmp_path, src, dst),
+        )
+        return child.status
+
+    assert sweep_run_status() == "successful"  # the engine that ran it reuses it
+    monkeypatch.setattr(floclab.engine, "__version__", "0.0.1-downgraded")
+    assert sweep_run_status() == "accepted"  # another engine does not
+
+
+def test_the_reuse_lookup_reads_the_partial_index(store, tmp_path):
+    """The store's reuse query (a new run's key, successful, earliest finished), as it
+    runs when a sweep spawns its runs, is one read of ix_jobs_content_key_successful,
+    in the index's order."""
+    from sqlalchemy import event
+
+    done, _ = store.submit("simulate", {"N": 12, "t_end": 4.0, "seed": 1})
+    _finish(store, done, {"summary": {}})
+    seen: list[tuple[str, tuple]] = []
+
+    def capture(conn, cursor, statement, parameters, context, executemany):
+        if "content_key =" in statement:
+            seen.append((statement, parameters))
+
+    event.listen(store.engine, "before_cursor_execute", capture)
+    try:
+        sweep, _ = store.submit("sweep", {})
+        assert store.claim("w").id == sweep.id
+        store.spawn_children(
+            sweep.id,
+            "w",
+            [("simulate", {"N": 12, "t_end": 4.0, "seed": 1})],
+            reuse=lambda src, dst: reuse.link_trajectory(tmp_path, src, dst),
+        )
+    finally:
+        event.remove(store.engine, "before_cursor_execute", capture)
+    assert len(seen) == 1, seen
+    statement, parameters = seen[0]
+    with store.engine.connect() as conn:
+        plan = " ".join(
+            row[-1] for row in conn.exec_driver_sql(f"EXPLAIN QUERY PLAN {statement}", parameters)
+        )
+    assert "USING INDEX ix_jobs_content_key_successful" in plan, plan
+    assert "TEMP B-TREE" not in plan, plan  # the index's order is the query's
+    # the condition as a literal: with the status bound, SQLite re-prepares the
+    # statement at every execution to check the index (16 against 2.7 us a lookup)
+    assert str(db.REUSABLE) in statement, statement
 
 
 # ------------------------------------------------------------------ reuse

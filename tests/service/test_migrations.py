@@ -82,11 +82,16 @@ def test_upgrade_from_0001_keeps_rows_and_adds_indexes_and_counts(tmp_path):
     engine = db.make_engine(url)
     try:
         with engine.connect() as conn:
-            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0004"
-            # 0002: the job lists' indexes; 0003: the content key's (reuse of finished runs)
+            assert conn.execute(text("SELECT version_num FROM alembic_version")).scalar() == "0005"
+            # 0002: the job lists' indexes; 0003, 0005: the content key's (reuse of
+            # finished runs), which holds the successful runs with a key only
             assert _indexes(conn, "jobs") == set(db.LIST_INDEXES.values()) | {
-                "ix_jobs_content_key_status"
+                "ix_jobs_content_key_successful"
             }
+            sql = conn.execute(
+                text("SELECT sql FROM sqlite_master WHERE name = 'ix_jobs_content_key_successful'")
+            ).scalar()
+            assert sql.endswith("WHERE status = 'successful' AND content_key IS NOT NULL"), sql
             # 0004: the parent indexes hold the runs of sweeps only
             for name in ("ix_jobs_parent_created_id", "ix_jobs_parent_status_created_id"):
                 sql = conn.execute(
@@ -157,6 +162,14 @@ def test_downgrade_to_0001_and_up_again(tmp_path):
     url = f"sqlite:///{tmp_path / 'round.sqlite'}"
     rows = _at_0001_with_rows(url)
     db.migrate(url)
+    command.downgrade(db._alembic_config(url), "0004")
+    engine = db.make_engine(url)
+    try:
+        with engine.connect() as conn:  # 0005 undone: the reuse index of 0003 back
+            assert "ix_jobs_content_key_status" in _indexes(conn, "jobs")
+            assert "ix_jobs_content_key_successful" not in _indexes(conn, "jobs")
+    finally:
+        engine.dispose()
     command.downgrade(db._alembic_config(url), "0003")
     engine = db.make_engine(url)
     try:
@@ -215,7 +228,11 @@ def test_the_migrated_schema_is_the_models(tmp_path):
         for index in table.indexes
         if index.dialect_options["sqlite"]["where"] is not None
     }
-    expected = {"ix_jobs_parent_created_id", "ix_jobs_parent_status_created_id"}
+    expected = {
+        "ix_jobs_parent_created_id",
+        "ix_jobs_parent_status_created_id",
+        "ix_jobs_content_key_successful",
+    }
     assert set(partial) == set(models) == expected
     for name, where in models.items():
         assert partial[name].endswith(f"WHERE {where}")

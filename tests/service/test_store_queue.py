@@ -115,7 +115,8 @@ def test_sqlite3_submissions_write_the_rows_sqlalchemy_writes(url, store):
     assert {k: v for k, v in a.items() if k not in differ} == {
         k: v for k, v in b.items() if k not in differ
     }
-    assert a["content_key"] is not None and a["inputs"] == b["inputs"]  # the same JSON text
+    # the same JSON text; no content key until the run succeeds (JobStore._finish)
+    assert a["content_key"] is None and a["inputs"] == b["inputs"]
     with store.engine.connect() as conn:
         texts = conn.execute(
             text("SELECT inputs, outputs, content_key FROM jobs WHERE id IN (:a, :b)"),
