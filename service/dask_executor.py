@@ -497,7 +497,14 @@ class DaskExecutor(Executor):
             written.append(path)
         write_seconds = time.time() - received
         laws = result.get("laws") or ()
-        if not self.store.complete(task.job.id, task.worker_id, result["outputs"], laws=laws):
+        completed = self.store.complete(
+            task.job.id,
+            task.worker_id,
+            result["outputs"],
+            laws=laws,
+            engine_version=result.get("engine_version"),  # the worker's, not ours
+        )
+        if not completed:
             for path in written:  # lost the job in between: leave no orphan files
                 path.unlink(missing_ok=True)
             return

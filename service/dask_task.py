@@ -136,7 +136,8 @@ def run_task(job: dict, key: str, options: dict) -> dict:
 
     ``job``: {id, process, inputs}; ``key``: the task's key (the stop flag
     and the events are named by it); ``options``: {plugins, heartbeat_seconds,
-    warmup}. Outcomes: ``successful`` (with ``outputs``, ``laws``, ``files``),
+    warmup}. Outcomes: ``successful`` (with ``outputs``, ``laws``, ``files`` and
+    the worker's ``engine_version``),
     ``failed`` (with ``message``), ``stopped`` (the service asked it to stop
     and the process stopped early).
     """
@@ -205,9 +206,12 @@ def run_task(job: dict, key: str, options: dict) -> dict:
             for path in sorted(folder.rglob("*"))
             if path.is_file() and not path.name.startswith(".")
         }
+        from floclab.engine import __version__ as engine_version
+
         return {
             **base,
             "outcome": "successful",
+            "engine_version": engine_version,  # the run's content key names it
             "outputs": outputs,
             "laws": ctx.laws,
             "files": files,

@@ -38,6 +38,7 @@ import hashlib
 import heapq
 import itertools
 import json
+import logging
 import sqlite3
 import threading
 import uuid
@@ -64,6 +65,8 @@ from . import db
 from .calibration_store import CalibrationStore
 from .db import ACCEPTED, DISMISSED, FAILED, RUNNING, SUCCESSFUL, TERMINAL, Job, JobCount, utcnow
 from .law_store import LawStore, ensure_in
+
+log = logging.getLogger(__name__)
 
 #: a job list with more (status x process) combinations than this is read
 #: with one IN query instead of one index range per combination
@@ -515,17 +518,24 @@ def _record(job: Job) -> JobRecord:
     )
 
 
-def _ran_key(job: Job) -> str | None:
-    """The content key of a job that has just succeeded: its scene and the engine
-    version of this process, the one that ran it (or, with Dask, the one its
-    workers must share). Set here rather than at submission because only
-    successful jobs are ever looked up by key (``_reuse_finished``), and a job
-    queued before an upgrade runs on the new engine: a key from its submission
-    would name the old one, so a downgraded service would take the new engine's
-    run for its own. It also keeps the key's hashing off the submission's path."""
+def _ran_key(job: Job, engine_version: str | None) -> str | None:
+    """The content key of a job that has just succeeded: its scene and the version of
+    the engine that ran it (``engine_version``, which a Dask task reports; None: this
+    process's, as for a local worker, which completes its own jobs).
+
+    Set at success rather than at submission because only successful jobs are ever
+    looked up by key (``_reuse_finished``), and a job queued before an upgrade runs on
+    the new engine: a key from its submission would name the old one, so a downgraded
+    service would take the new engine's run for its own. It also keeps the key's
+    hashing off the submission's path. A key that cannot be computed leaves the run
+    successful, never reused (logged): the run is done, only its reuse is lost."""
     from .reuse import key_of
 
-    return key_of(job.process, job.inputs)
+    try:
+        return key_of(job.process, job.inputs, engine_version)
+    except Exception:
+        log.exception("job %s: no content key (it will not be reused)", job.id)
+        return None
 
 
 def request_hash(process: str, inputs: dict, parent_id: str | None = None) -> str:
@@ -1096,15 +1106,25 @@ class JobStore:
             return owned
 
     def complete(
-        self, job_id: str, worker_id: str, outputs: dict, *, laws: Iterable[dict] = ()
+        self,
+        job_id: str,
+        worker_id: str,
+        outputs: dict,
+        *,
+        laws: Iterable[dict] = (),
+        engine_version: str | None = None,
     ) -> bool:
         """Mark the job successful with its outputs; False if no longer owned.
 
         ``laws`` ({id, name, body, source_job_id}) are stored in the same
         transaction, only when the job is completed, and only if no law with
         that id exists yet (a fit-law job stores its law exactly once).
+        ``engine_version``: the version of the engine that ran the job, when that
+        was another process's (a Dask worker's); it goes into a run's content key.
         """
-        return self._finish(job_id, worker_id, SUCCESSFUL, outputs, "finished", laws)
+        return self._finish(
+            job_id, worker_id, SUCCESSFUL, outputs, "finished", laws, engine_version
+        )
 
     def fail(self, job_id: str, worker_id: str, message: str) -> bool:
         """Mark the job failed with a message a person can act on.
@@ -1114,7 +1134,9 @@ class JobStore:
         """
         return self._finish(job_id, worker_id, FAILED, None, message)
 
-    def _finish(self, job_id, worker_id, status, outputs, message, laws=()) -> bool:
+    def _finish(
+        self, job_id, worker_id, status, outputs, message, laws=(), engine_version=None
+    ) -> bool:
         with self._write() as s:
             job = s.get(Job, job_id)
             if job is None or job.worker_id != worker_id or job.status != RUNNING:
@@ -1127,7 +1149,7 @@ class JobStore:
             job.message = message
             if status == SUCCESSFUL:
                 job.progress = 100.0
-                job.content_key = _ran_key(job)
+                job.content_key = _ran_key(job, engine_version)
             job.finished = now
             job.updated = now
             job.lease_expires = None

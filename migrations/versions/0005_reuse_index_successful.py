@@ -12,6 +12,12 @@ in its order, and a submission or a status change of a queued job writes
 nothing into it. The store's query states the index's condition as it is
 written here (``db.REUSABLE``), so SQLite's planner takes the index.
 
+Downgrading to 0004 brings the former index back and keeps every row; but
+the code of 0004 keys a run at submission, so a run submitted on its own
+under 0005 and still queued (no key yet) keeps none when it succeeds there,
+and is never reused. The key cannot be rebuilt in SQL (it hashes the
+resolved scene); the run's results are not affected.
+
 Revision ID: 0005
 Revises: 0004
 Create Date: 2026-12-21

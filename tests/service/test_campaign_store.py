@@ -130,6 +130,20 @@ def test_the_content_key_is_set_when_the_run_succeeds_by_the_engine_that_ran_it(
     assert sweep_run_status() == "accepted"  # another engine does not
 
 
+def test_a_key_that_cannot_be_computed_leaves_the_run_successful(store, monkeypatch, caplog):
+    """The run is done; only its reuse is lost (and said in the log)."""
+
+    def broken(*args, **kwargs):
+        raise ArithmeticError("no key today")
+
+    monkeypatch.setattr(reuse, "key_of", broken)
+    job, _ = store.submit("simulate", {"N": 12, "t_end": 4.0, "seed": 5})
+    with caplog.at_level("ERROR", logger="floclab.service.queue"):
+        _finish(store, job, {"summary": {}})
+    assert store.get(job.id).status == "successful"
+    assert f"job {job.id}: no content key" in caplog.text
+
+
 def test_the_reuse_lookup_reads_the_partial_index(store, tmp_path):
     """The store's reuse query (a new run's key, successful, earliest finished), as it
     runs when a sweep spawns its runs, is one read of ix_jobs_content_key_successful,

@@ -24,6 +24,7 @@ from types import SimpleNamespace
 import h5py
 import numpy as np
 import pytest
+import sqlalchemy
 
 distributed = pytest.importorskip("distributed")
 
@@ -32,6 +33,7 @@ from floclab.service.api.jobs import status_info  # noqa: E402
 from floclab.service.dask_executor import DaskExecutor  # noqa: E402
 from floclab.service.executors import make_executor  # noqa: E402
 from floclab.service.queue import JobStore  # noqa: E402
+from floclab.service.reuse import content_key  # noqa: E402
 from floclab.service.storage import trajectory_path  # noqa: E402
 from floclab.service.workers import run_one  # noqa: E402
 from test_workers import finished, make_settings, wait_for  # noqa: E402  (registers test-sleep)
@@ -214,6 +216,8 @@ def test_a_sweep_on_dask_equals_the_local_workers_bit_for_bit(dask_service, tmp_
             claimed = local_store.claim("local-worker")
             assert run_one(local_store, claimed, "local-worker", settings) == "successful"
             mine = local_store.get(job.id)
+            # the local worker keys the run it completed (its engine's version)
+            assert _key(local_store, job.id) == content_key(run.inputs)
             assert comparable(mine.outputs)["summary"] == comparable(run.outputs)["summary"]
             assert comparable(mine.outputs)["stats"] == comparable(run.outputs)["stats"]
             a = datasets(tmp_path / run.outputs["trajectory"])
@@ -232,6 +236,29 @@ def test_a_sweep_on_dask_equals_the_local_workers_bit_for_bit(dask_service, tmp_
     client.run(lambda: sqlite3.connect(decoy).close())
     events = client.run(__import__("dask_audit").events)
     assert all(("sqlite3.connect", decoy) in evs for evs in events.values())
+
+
+def _key(store: JobStore, job_id: str) -> str | None:
+    with store.engine.connect() as conn:
+        return conn.execute(
+            sqlalchemy.text("SELECT content_key FROM jobs WHERE id = :i"), {"i": job_id}
+        ).scalar()
+
+
+def test_a_run_on_dask_is_keyed_by_the_worker_engine(dask_service, monkeypatch):
+    """The content key of a run names the engine of the Dask worker that ran it, which
+    the task reports, not the service's (here made different on purpose)."""
+    import floclab.engine
+
+    executor, store = dask_service.executor, dask_service.store
+    workers_version = floclab.engine.__version__  # the workers run this install
+    monkeypatch.setattr(floclab.engine, "__version__", "0.0.0-the-service-only")
+    scene = {"N": 6, "t_end": 1.0, "seed": 11}
+    job, _ = executor.submit("simulate", scene)
+    done = wait_for(lambda: finished(store, job.id), 120, "the run")
+    assert done.status == "successful", done.message
+    assert _key(store, job.id) == content_key(scene, workers_version)
+    assert _key(store, job.id) != content_key(scene)  # the service's version
 
 
 def test_progress_and_the_open_files_of_a_running_task(dask_service):
