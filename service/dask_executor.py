@@ -143,7 +143,11 @@ class DaskExecutor(Executor):
         #: per-job figures of the last harvested tasks (benchmarks): execute_seconds,
         #: result_bytes, transfer_seconds (task return -> service), write_seconds
         self.timings: dict[str, dict] = {}
+        from floclab.engine import __version__
+
         self.options = {
+            # a worker with another floclab fails the job and says so (dask_task)
+            "engine_version": __version__,
             "plugins": list(settings.plugins),
             "heartbeat_seconds": settings.heartbeat_seconds,
             "warmup": settings.warmup,
@@ -497,14 +501,7 @@ class DaskExecutor(Executor):
             written.append(path)
         write_seconds = time.time() - received
         laws = result.get("laws") or ()
-        completed = self.store.complete(
-            task.job.id,
-            task.worker_id,
-            result["outputs"],
-            laws=laws,
-            engine_version=result.get("engine_version"),  # the worker's, not ours
-        )
-        if not completed:
+        if not self.store.complete(task.job.id, task.worker_id, result["outputs"], laws=laws):
             for path in written:  # lost the job in between: leave no orphan files
                 path.unlink(missing_ok=True)
             return

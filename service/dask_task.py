@@ -136,10 +136,11 @@ def run_task(job: dict, key: str, options: dict) -> dict:
 
     ``job``: {id, process, inputs}; ``key``: the task's key (the stop flag
     and the events are named by it); ``options``: {plugins, heartbeat_seconds,
-    warmup}. Outcomes: ``successful`` (with ``outputs``, ``laws``, ``files`` and
-    the worker's ``engine_version``),
-    ``failed`` (with ``message``), ``stopped`` (the service asked it to stop
-    and the process stopped early).
+    warmup, engine_version}. Outcomes: ``successful`` (with ``outputs``, ``laws``,
+    ``files``), ``failed`` (with ``message``), ``stopped`` (the service asked it
+    to stop and the process stopped early). A worker whose floclab is not the
+    service's (``engine_version``) fails the job and says so: its run would be
+    another engine's, stored as the service's (results, content key).
     """
     from distributed import get_worker
 
@@ -150,6 +151,15 @@ def run_task(job: dict, key: str, options: dict) -> dict:
     stop = _stop_event(key)
     base = {"key": key, "job_id": job["id"], "worker": worker.address, "pid": os.getpid()}
     _send(worker, {**base, "kind": "started"})
+    from floclab.engine import __version__
+
+    wanted = options.get("engine_version")
+    if wanted is not None and wanted != __version__:
+        message = (
+            f"the Dask worker {worker.address} has floclab {__version__}, the service "
+            f"{wanted}: install the service's version on every worker (docs/deploy.md)"
+        )
+        return {**base, "outcome": "failed", "message": message}
     load_plugins(options.get("plugins") or [])
     spec = options.get("warmup") or ""
     compile_seconds = None
@@ -206,12 +216,9 @@ def run_task(job: dict, key: str, options: dict) -> dict:
             for path in sorted(folder.rglob("*"))
             if path.is_file() and not path.name.startswith(".")
         }
-        from floclab.engine import __version__ as engine_version
-
         return {
             **base,
             "outcome": "successful",
-            "engine_version": engine_version,  # the run's content key names it
             "outputs": outputs,
             "laws": ctx.laws,
             "files": files,

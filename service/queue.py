@@ -518,10 +518,10 @@ def _record(job: Job) -> JobRecord:
     )
 
 
-def _ran_key(job: Job, engine_version: str | None) -> str | None:
+def _ran_key(job: Job) -> str | None:
     """The content key of a job that has just succeeded: its scene and the version of
-    the engine that ran it (``engine_version``, which a Dask task reports; None: this
-    process's, as for a local worker, which completes its own jobs).
+    the engine that ran it, which is this process's (a local worker completes its own
+    jobs; a Dask worker refuses a job when its floclab is not the service's).
 
     Set at success rather than at submission because only successful jobs are ever
     looked up by key (``_reuse_finished``), and a job queued before an upgrade runs on
@@ -532,7 +532,7 @@ def _ran_key(job: Job, engine_version: str | None) -> str | None:
     from .reuse import key_of
 
     try:
-        return key_of(job.process, job.inputs, engine_version)
+        return key_of(job.process, job.inputs)
     except Exception:
         log.exception("job %s: no content key (it will not be reused)", job.id)
         return None
@@ -1106,25 +1106,15 @@ class JobStore:
             return owned
 
     def complete(
-        self,
-        job_id: str,
-        worker_id: str,
-        outputs: dict,
-        *,
-        laws: Iterable[dict] = (),
-        engine_version: str | None = None,
+        self, job_id: str, worker_id: str, outputs: dict, *, laws: Iterable[dict] = ()
     ) -> bool:
         """Mark the job successful with its outputs; False if no longer owned.
 
         ``laws`` ({id, name, body, source_job_id}) are stored in the same
         transaction, only when the job is completed, and only if no law with
         that id exists yet (a fit-law job stores its law exactly once).
-        ``engine_version``: the version of the engine that ran the job, when that
-        was another process's (a Dask worker's); it goes into a run's content key.
         """
-        return self._finish(
-            job_id, worker_id, SUCCESSFUL, outputs, "finished", laws, engine_version
-        )
+        return self._finish(job_id, worker_id, SUCCESSFUL, outputs, "finished", laws)
 
     def fail(self, job_id: str, worker_id: str, message: str) -> bool:
         """Mark the job failed with a message a person can act on.
@@ -1134,9 +1124,7 @@ class JobStore:
         """
         return self._finish(job_id, worker_id, FAILED, None, message)
 
-    def _finish(
-        self, job_id, worker_id, status, outputs, message, laws=(), engine_version=None
-    ) -> bool:
+    def _finish(self, job_id, worker_id, status, outputs, message, laws=()) -> bool:
         with self._write() as s:
             job = s.get(Job, job_id)
             if job is None or job.worker_id != worker_id or job.status != RUNNING:
@@ -1149,7 +1137,7 @@ class JobStore:
             job.message = message
             if status == SUCCESSFUL:
                 job.progress = 100.0
-                job.content_key = _ran_key(job, engine_version)
+                job.content_key = _ran_key(job)
             job.finished = now
             job.updated = now
             job.lease_expires = None

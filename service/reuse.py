@@ -57,26 +57,25 @@ def canonical_scene(inputs: dict | Any) -> dict[str, Any]:
     return fields
 
 
-def content_key(inputs: dict | Any, engine_version: str | None = None) -> str:
-    """SHA-256 (hex) of the canonical scene and the engine version (by default
-    this process's: ``floclab.engine.__version__``)."""
+def content_key(inputs: dict | Any) -> str:
+    """SHA-256 (hex) of the canonical scene and the engine version."""
     from floclab.engine import __version__
 
     blob = json.dumps(
-        {"engine": engine_version or __version__, "scene": canonical_scene(inputs)},
+        {"engine": __version__, "scene": canonical_scene(inputs)},
         sort_keys=True,
         separators=(",", ":"),
     )
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
-def key_of(process: str, inputs: dict | Any, engine_version: str | None = None) -> str | None:
+def key_of(process: str, inputs: dict | Any) -> str | None:
     """The content key of a job's request (its inputs, or them validated as a Scene):
     simulate jobs only (None otherwise or if invalid)."""
     if process != "simulate":
         return None
     try:
-        return content_key(inputs, engine_version)
+        return content_key(inputs)
     except ValueError:  # pydantic's ValidationError is a ValueError
         return None
 

@@ -204,6 +204,8 @@ def test_a_sweep_on_dask_equals_the_local_workers_bit_for_bit(dask_service, tmp_
     assert len(runs) == 2 and all(r.status == "successful" for r in runs), [r.message for r in runs]
     assert all(r.attempts == 1 and r.worker_id.startswith("dask:") for r in runs)
     assert all(r.progress == 100.0 for r in runs)
+    # keyed on success by the service, whose floclab the workers have (else they refuse)
+    assert [_key(store, r.id) for r in runs] == [content_key(r.inputs) for r in runs]
 
     # the same scenes through the local workers' code path, on another database
     local = tmp_path / "local"
@@ -245,20 +247,23 @@ def _key(store: JobStore, job_id: str) -> str | None:
         ).scalar()
 
 
-def test_a_run_on_dask_is_keyed_by_the_worker_engine(dask_service, monkeypatch):
-    """The content key of a run names the engine of the Dask worker that ran it, which
-    the task reports, not the service's (here made different on purpose)."""
+def test_a_dask_worker_of_another_floclab_fails_the_job_and_says_why(dask_service, monkeypatch):
+    """Its run would be another engine's, stored (and content-keyed) as the service's."""
+    executor, store = dask_service.executor, dask_service.store
+    monkeypatch.setitem(executor.options, "engine_version", "0.0.0-the-service-only")
+    job, _ = executor.submit("simulate", {"N": 6, "t_end": 1.0, "seed": 11})
+    done = wait_for(lambda: finished(store, job.id), 120, "the run")
+    assert done.status == "failed"
     import floclab.engine
 
-    executor, store = dask_service.executor, dask_service.store
-    workers_version = floclab.engine.__version__  # the workers run this install
-    monkeypatch.setattr(floclab.engine, "__version__", "0.0.0-the-service-only")
-    scene = {"N": 6, "t_end": 1.0, "seed": 11}
-    job, _ = executor.submit("simulate", scene)
-    done = wait_for(lambda: finished(store, job.id), 120, "the run")
-    assert done.status == "successful", done.message
-    assert _key(store, job.id) == content_key(scene, workers_version)
-    assert _key(store, job.id) != content_key(scene)  # the service's version
+    assert f"has floclab {floclab.engine.__version__}, the service 0.0.0-the-service-only" in (
+        done.message
+    )
+    assert "tcp://127.0.0.1:" in done.message  # which worker
+    assert (
+        _key(store, job.id) is None
+        and not trajectory_path(dask_service.settings.data_dir, job.id).exists()
+    )
 
 
 def test_progress_and_the_open_files_of_a_running_task(dask_service):
