@@ -59,6 +59,7 @@ from typing import Any
 
 import dask
 import distributed
+from floclab.engine import __version__ as ENGINE_VERSION
 
 from . import dask_task
 from .executors import Executor
@@ -143,11 +144,9 @@ class DaskExecutor(Executor):
         #: per-job figures of the last harvested tasks (benchmarks): execute_seconds,
         #: result_bytes, transfer_seconds (task return -> service), write_seconds
         self.timings: dict[str, dict] = {}
-        from floclab.engine import __version__
-
         self.options = {
             # a worker with another floclab fails the job and says so (dask_task)
-            "engine_version": __version__,
+            "engine_version": ENGINE_VERSION,
             "plugins": list(settings.plugins),
             "heartbeat_seconds": settings.heartbeat_seconds,
             "warmup": settings.warmup,
