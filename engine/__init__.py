@@ -17,7 +17,7 @@ _EXPORTS = {
     "Scene": "floclab.engine.dem.scene",
     "Result": "floclab.engine.dem.result",
     "SimulationError": "floclab.engine.dem.errors",
-    "simulate": "floclab.engine.dem.runner",
+    "simulate": "floclab.engine.analysis.continuation",
     "label_flocs": "floclab.engine.dem.flocs",
 }
 

@@ -23,13 +23,8 @@ LONG = 500
 
 #: exceptions on main, by rule: the measure's own wording -> why it stands
 KNOWN: dict[str, dict[str, str]] = {
-    "circles": {
-        "engine.dem.runner <-> engine.dem.settle": "the continuation (issue 22), settle's room",
-    },
-    "upward": {
-        "engine.cli.validate -> service.store.calibrations": "validate's CLI, its room",
-        "engine.dem.settle -> engine.analysis.observables": "the continuation (issue 22)",
-    },
+    "circles": {},
+    "upward": {},
     "private": {},
     "long": {
         "engine.bench.accuracy": "speed's room",

@@ -417,8 +417,8 @@ def provenance(command: str) -> dict[str, str]:
 def _run_one(fields: dict) -> dict:
     import time
 
+    from floclab.engine.analysis.continuation import simulate
     from floclab.engine.analysis.observables import summarize
-    from floclab.engine.dem.runner import simulate
     from floclab.engine.dem.scene import Scene
 
     t0 = time.perf_counter()

@@ -125,10 +125,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
 
-    from floclab.engine.dem.errors import SimulationError
-    from floclab.engine.dem.runner import (
+    from floclab.engine.analysis.continuation import (
         simulate,  # after the cheap checks: it loads the numba kernels
     )
+    from floclab.engine.dem.errors import SimulationError
 
     stop = {"flag": False}
 

@@ -39,7 +39,7 @@ class Result:
     stats : counters of the run (steps, particle_steps, neighbor_rebuilds,
         max_overlap in units of D, wall_seconds).
     continuation : for a scene with ``settle``, the record of its
-        continuation (floclab.engine.dem.settle: t_end, t_max, t_run, checks,
+        continuation (floclab.engine.analysis.continuation: t_end, t_max, t_run, checks,
         settled, capped, ...); None for a run of fixed length.
     """
 

@@ -398,23 +398,25 @@ def simulate(
     should_stop: StopFn | None = None,
     initial: InitialState | None = None,
 ) -> Result:
-    """Run a scene and return its sampled trajectory.
+    """Run a scene to its t_end (one fixed-length run) and return its sampled trajectory.
 
     progress(fraction, t) is called after every chunk; should_stop() is polled
     after every chunk and, when true, ends the run early with
     ``result.completed = False``. Raises SimulationError on NaN/inf or an
     overlap above scene.max_overlap * D. Bitwise deterministic for a scene.
-    A scene with ``settle`` runs to t_end and then goes on until its N_f(t)
-    has settled, up to settle.t_max (:func:`floclab.engine.dem.settle.run_until_settled`);
-    ``result.continuation`` says how far and why it stopped.
+    A scene with ``settle`` is refused (ValueError): whether to go on past
+    t_end is the settling test's judgement, made above the engine by
+    :func:`floclab.engine.simulate` (:mod:`floclab.engine.analysis.continuation`),
+    which runs every scene as it asks.
     """
     if not isinstance(scene, Scene):
         scene = Scene.model_validate(scene)
-    run = Run(scene, initial=initial, progress=progress, should_stop=should_stop)
     if scene.settle is not None:
-        from floclab.engine.dem.settle import run_until_settled
-
-        return run_until_settled(run)
+        raise ValueError(
+            "engine.dem.runner.simulate runs a scene to its t_end only; a scene with "
+            "'settle' runs through floclab.engine.simulate (engine.analysis.continuation)"
+        )
+    run = Run(scene, initial=initial, progress=progress, should_stop=should_stop)
     run.advance_to(scene.n_samples + 1)
     return run.result()
 

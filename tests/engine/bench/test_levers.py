@@ -107,7 +107,7 @@ def test_the_ceiling_and_overlap_levers_count_particle_steps_as_one_over_dt():
 
 
 def test_read_run_takes_n_f_and_the_cost_from_an_h5md_file(tmp_path):
-    from floclab.engine.dem.runner import simulate
+    from floclab.engine import simulate
     from floclab.engine.io.h5md import write_result
 
     scene = Scene(N=12, t_end=3.0, settle={"t_max": 6.0})

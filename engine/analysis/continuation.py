@@ -1,4 +1,12 @@
-"""Continuation of a run until its N_f(t) has settled (Scene.settle).
+"""A scene's run with its settling: :func:`simulate` (``floclab.engine.simulate``).
+
+:func:`simulate` is the one entry that runs a scene as the scene asks: a
+scene without ``settle`` is one fixed-length run of
+:func:`floclab.engine.dem.runner.simulate`; a scene with ``settle`` is
+continued until its N_f(t) has settled (:func:`run_until_settled`). The
+engine (``dem``) runs and continues a trajectory but does not judge it; the
+judging (the settling test) is the analysis', so the driver that asks it is
+here, one room above the engine, which it reaches only downwards.
 
 docs/analysis.md "Continuation". A run with ``settle`` goes to its t_end,
 then its N_f(t) is tested by the settling test of
@@ -14,17 +22,42 @@ from __future__ import annotations
 
 from typing import Any
 
+from floclab.engine.analysis.observables import fit_nf
 from floclab.engine.dem.result import Result
-from floclab.engine.dem.runner import Run
+from floclab.engine.dem.runner import InitialState, ProgressFn, Run, StopFn
+from floclab.engine.dem.runner import simulate as fixed_run
+from floclab.engine.dem.scene import Scene
 
 #: checks kept in the continuation record (the first and the last ones)
 MAX_CHECKS_RECORDED = 40
 
 
+def simulate(
+    scene: Scene,
+    *,
+    progress: ProgressFn | None = None,
+    should_stop: StopFn | None = None,
+    initial: InitialState | None = None,
+) -> Result:
+    """Run a scene, with its settling if it asks for it, and return its sampled trajectory.
+
+    The arguments, the errors and the determinism are those of
+    :func:`floclab.engine.dem.runner.simulate`, which this is for a scene
+    without ``settle``. A scene with ``settle`` runs to t_end and then goes
+    on until its N_f(t) has settled, up to settle.t_max
+    (:func:`run_until_settled`); ``result.continuation`` says how far and why
+    it stopped.
+    """
+    if not isinstance(scene, Scene):
+        scene = Scene.model_validate(scene)
+    if scene.settle is None:
+        return fixed_run(scene, progress=progress, should_stop=should_stop, initial=initial)
+    run = Run(scene, initial=initial, progress=progress, should_stop=should_stop)
+    return run_until_settled(run)
+
+
 def run_until_settled(run: Run) -> Result:
     """Advance ``run`` to t_end, then on until settled or at its cap (module docstring)."""
-    from floclab.engine.analysis.observables import fit_nf
-
     scene = run.scene
     settle = scene.settle
     if settle is None:

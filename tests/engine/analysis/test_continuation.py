@@ -1,38 +1,16 @@
-"""Continuation of a run until settled: the same trajectory from its last state.
+"""Continuation of a run until settled (engine.analysis.continuation, floclab.engine.simulate).
 
-docs/analysis.md "Continuation". Small scenes (seconds).
+docs/analysis.md "Continuation". That a Run continued is bitwise the
+straight run is the engine's: tests/engine/dem/test_runner.py. Small scenes
+(seconds).
 """
 
 import numpy as np
 import pytest
-from floclab.engine.dem import integrate as ig
-from floclab.engine.dem.runner import Run, simulate
+from floclab.engine import simulate
 from floclab.engine.dem.scene import Scene
 
 CASE = {"N": 30, "D": 0.1, "St": 0.1, "Co": 5e-4, "seed": 3}
-
-
-def test_a_run_continued_is_bitwise_the_straight_run():
-    short, long = Scene(**CASE, t_end=4.0), Scene(**CASE, t_end=11.0)
-    run = Run(short)
-    assert run.advance_to(short.n_samples + 1)
-    assert run.advance_to(long.n_samples + 1)
-    straight = Run(long)
-    straight.advance_to(long.n_samples + 1)
-    a, b = run.result(), straight.result()
-    assert np.array_equal(a.t, b.t)
-    for name in ("positions", "velocities", "omega", "labels", "n_f"):
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
-    # the engine state itself: velocities, spin, the contact springs and the list
-    assert np.array_equal(run.st.x, straight.st.x)
-    assert np.array_equal(run.st.u, straight.st.u) and np.array_equal(run.st.w, straight.st.w)
-    n_pairs = int(straight.st.info[ig.I_N_PAIRS])
-    assert n_pairs > 0 and int(run.st.info[ig.I_N_PAIRS]) == n_pairs
-    assert np.array_equal(run.st.nl.spring[:n_pairs], straight.st.nl.spring[:n_pairs])
-    assert np.abs(straight.st.nl.spring[:n_pairs]).max() > 0  # contacts were loaded
-    assert a.stats["steps"] == b.stats["steps"] == long.n_steps
-    # and simulate() of the long scene is that same run
-    assert np.array_equal(simulate(long).n_f, b.n_f)
 
 
 def test_an_unsettled_run_goes_on_until_settled():
@@ -120,3 +98,29 @@ def test_a_continued_run_round_trips_through_h5md(tmp_path):
     assert back.scene == r.scene and back.scene.settle is not None
     assert back.continuation == r.continuation
     assert np.array_equal(back.n_f, r.n_f) and back.t[-1] == r.continuation["t_run"]
+
+
+def test_every_entry_runs_a_scene_through_the_continuation():
+    """floclab.engine.simulate, the CLI's run and the campaign's runs: one entry."""
+    import inspect
+
+    import floclab.engine
+    from floclab.engine.analysis import continuation
+    from floclab.engine.campaign import design
+    from floclab.engine.cli import run
+
+    assert floclab.engine.simulate is continuation.simulate
+    for module in (design, run):
+        source = inspect.getsource(module)
+        assert "engine.analysis.continuation import" in source
+        assert "engine.dem.runner import simulate" not in source
+
+
+def test_a_scene_without_settle_is_the_engine_s_fixed_run():
+    from floclab.engine.dem.runner import simulate as fixed_run
+
+    scene = Scene(**CASE, t_end=4.0)
+    a, b = simulate(scene), fixed_run(scene)
+    assert a.continuation is None and b.continuation is None
+    for name in ("t", "positions", "velocities", "omega", "labels", "n_f"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
