@@ -2,7 +2,8 @@
 
 Run ``python -m tests.import_graph [ROOT]`` (ROOT: a checkout, default this
 one) for the summary; ``tests/test_layout.py`` holds the layout to it (no
-circles, no upward import, no private name used outside its module).
+circles, no upward import, no private name used outside its module, no
+measured time in a comment or docstring).
 
 It reads the source as text (``ast``), runs nothing. A module is a file under
 ``engine/`` or ``service/`` (``floclab.engine.*``, ``floclab.service.*``); an
@@ -17,7 +18,10 @@ and after the move is measured against the same rooms.
 from __future__ import annotations
 
 import ast
+import io
+import re
 import sys
+import tokenize
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -109,6 +113,8 @@ class Structure:
     modules: dict[str, int] = field(default_factory=dict)  # module -> lines
     imports: list[Import] = field(default_factory=list)
     private_uses: list[tuple[str, str, int]] = field(default_factory=list)
+    #: (module, line, excerpt): a measured time stated in a comment or docstring
+    timings: list[tuple[str, int, str]] = field(default_factory=list)
 
     def graph(self, lazy: bool = True) -> dict[str, set[str]]:
         edges: dict[str, set[str]] = defaultdict(set)
@@ -189,6 +195,11 @@ def measure(root: Path) -> Structure:
         text = path.read_text()
         structure.modules[name] = text.count("\n")
         trees[name] = ast.parse(text)
+        for first, prose in _prose(text, trees[name]):
+            for offset in timing_figures(prose):
+                line = first + prose.count("\n", 0, offset)
+                excerpt = " ".join(prose[max(0, offset - 30) : offset + 40].split())
+                structure.timings.append((name, line, excerpt))
     known = set(structure.modules)
     for name, tree in trees.items():
         package = name if (root / name.replace(".", "/") / "__init__.py").exists() else None
@@ -229,6 +240,60 @@ def measure(root: Path) -> Structure:
                 target = modules[node.value.id]
                 structure.private_uses.append((name, f"{target}.{node.attr}", node.lineno))
     return structure
+
+
+#: a time: a number and a unit of time (``34 us``, ``~20 us``, ``2-5 s``, ``130 CPU-s``)
+_TIME = re.compile(
+    r"(?<![\w.])\d[\d.,]*(?:\s?(?:-|–|to)\s?\d[\d.,]*)?\s?"
+    r"(?:ns|µs|us|ms|s|CPU-s|(?:CPU-)?(?:seconds?|minutes?|hours?)|min)(?![\w/])"
+)
+#: a speed ratio (``4x faster``, ``6 % faster``, ``1.2 times slower``)
+_RATIO = re.compile(r"\d[\d.]*\s?(?:x|times|%)\s(?:faster|slower)")
+#: words near a time that make it a measurement rather than a setting or a physical time
+_MEASURED = re.compile(
+    r"\b(?:costs?|took|takes|measured|a call|per call|p\d\d|median)\b|~|\babout\b", re.I
+)
+#: how far (characters) around a time its measurement words are looked for
+_NEAR = 80
+
+
+def timing_figures(text: str) -> list[int]:
+    """Offsets in ``text`` of the measured times it states (a ratio, or a time near
+    one of :data:`_MEASURED`'s words). A limit, a timeout or a physical time
+    (``busy_timeout=30 s``, ``t0 = 60 s``) is not one."""
+    found = [m.start() for m in _RATIO.finditer(text)]
+    for m in _TIME.finditer(text):
+        near = text[max(0, m.start() - _NEAR) : m.end() + _NEAR]
+        if _MEASURED.search(near):
+            found.append(m.start())
+    return sorted(set(found))
+
+
+def _prose(text: str, tree: ast.AST) -> list[tuple[int, str]]:
+    """(first line, text) of each docstring and each block of consecutive comment lines."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+                if isinstance(body[0].value.value, str):
+                    out.append((body[0].lineno, body[0].value.value))
+    block: list[str] = []
+    start = last = 0
+    for tok in tokenize.generate_tokens(io.StringIO(text).readline):
+        if tok.type != tokenize.COMMENT:
+            continue
+        line = tok.start[0]
+        if block and line != last + 1:
+            out.append((start, "\n".join(block)))
+            block = []
+        if not block:
+            start = line
+        block.append(tok.string.lstrip("#").strip())
+        last = line
+    if block:
+        out.append((start, "\n".join(block)))
+    return out
 
 
 def _private(name: str) -> bool:
@@ -280,6 +345,9 @@ def summary(root: Path) -> str:
     lines.append(f"private names imported from another module: {len(s.private_uses)}")
     for source, target, line in s.private_uses:
         lines.append(f"  {source}:{line} imports {target}")
+    lines.append(f"measured times in comments and docstrings: {len(s.timings)}")
+    for module, line, excerpt in sorted(s.timings):
+        lines.append(f"  {module}:{line} ... {excerpt} ...")
     return "\n".join(lines)
 
 

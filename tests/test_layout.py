@@ -4,11 +4,14 @@
 * no import from a room to a higher one (tests/import_graph.LAYERS: the engine
   never imports the service; the store never imports the web app ...);
 * no private name (``_name``) of one module used in another;
+* no measured time in a comment or docstring (import_graph.timing_figures): the
+  figures live in docs/ beside the command that measures them;
 * a module over :data:`LONG` lines says why at its top: its docstring has a
   paragraph starting "Long module:".
 
 :data:`KNOWN` lists what main holds against a rule today, each with whose room
-it is in; the test fails on anything new, not on an entry that has gone.
+it is in; the test fails on anything new, and on an entry that has gone (so
+the list stays what main holds).
 """
 
 from __future__ import annotations
@@ -26,12 +29,12 @@ KNOWN: dict[str, dict[str, str]] = {
     "circles": {},
     "upward": {},
     "private": {},
+    "timings": {},
     "long": {
         "engine.bench.accuracy": "speed's room",
         "service.bench.api": "speed's room",
         "engine.dem.scene": "speed's room",
         "engine.validation.crossval": "validate's room",
-        "engine.laws.floclab_form": "lawform's room (over 500 lines on its branch)",
     },
 }
 
@@ -42,22 +45,77 @@ def _new(rule: str, found: list[str]) -> list[str]:
     return sorted(set(found) - set(KNOWN[rule]))
 
 
+def _circles() -> list[str]:
+    return [" <-> ".join(c) for c in STRUCTURE.circles(lazy=True)]
+
+
+def _upward() -> list[str]:
+    return [f"{i.source} -> {i.target}" for i in STRUCTURE.upward()]
+
+
+def _private() -> list[str]:
+    return [f"{s} imports {t}" for s, t, _ in STRUCTURE.private_uses]
+
+
+def _timings() -> list[str]:
+    return [f"{module}:{line}" for module, line, _ in STRUCTURE.timings]
+
+
 def test_no_import_circle():
-    circles = [" <-> ".join(c) for c in STRUCTURE.circles(lazy=True)]
-    assert _new("circles", circles) == []
+    assert _new("circles", _circles()) == []
 
 
 def test_no_import_back_up_a_layer():
-    upward = [f"{i.source} -> {i.target}" for i in STRUCTURE.upward()]
-    assert _new("upward", upward) == []
+    assert _new("upward", _upward()) == []
 
 
 def test_no_private_name_used_outside_its_module():
-    private = [f"{s} imports {t}" for s, t, _ in STRUCTURE.private_uses]
-    assert _new("private", private) == []
+    assert _new("private", _private()) == []
 
 
-def test_a_long_module_says_why_at_its_top():
+def test_no_measured_time_in_a_comment_or_docstring():
+    found = [f"{m}:{line} ... {excerpt} ..." for m, line, excerpt in STRUCTURE.timings]
+    assert sorted(set(_timings()) - set(KNOWN["timings"])) == [], found
+
+
+def test_every_known_exception_still_holds():
+    """An exception main no longer needs is removed from KNOWN, so nothing can hide behind it."""
+    found = {
+        "circles": _circles(),
+        "upward": _upward(),
+        "private": _private(),
+        "timings": _timings(),
+        "long": _unexplained(),
+    }
+    stale = {rule: sorted(set(KNOWN[rule]) - set(found[rule])) for rule in KNOWN}
+    assert {rule: names for rule, names in stale.items() if names} == {}
+
+
+def test_the_timing_rule_tells_a_measurement_from_a_setting():
+    """What import_graph.timing_figures flags and keeps (texts of main's comments at 8a02833)."""
+    flagged = [
+        "np.all costs ~5 us a call",
+        "libm's sin and cos cost ~8 ns a call",
+        "was 4x slower (22 vs 5.5 ns a particle, measured)",
+        "the skip made the whole step 6 % faster",
+        "measured here, the loop took 60-70 ms of CPU",
+        "Uses executemany (about 2-5 s for 100 000).",
+        "sleeps of up to 100 ms (the p99 of 50 concurrent submissions)",
+        "a reference run of the paper case 5 CPU-s. Measured: ...",
+    ]
+    kept = [
+        "busy_timeout=30 s (writers queue instead of failing)",
+        "start t0 = 60 s at D0 = 20 um",
+        "restarts wait 1, 2, 4 ... 30 s so",
+        "a run that completes fewer than 50 requests is made again, longer (up to 30 s)",
+        "c 10-1000 mg/l, water at 20 C, t 0-3600 s",
+        "measured: docs/numerics.md, the figures",
+    ]
+    assert [t for t in flagged if not import_graph.timing_figures(t)] == []
+    assert [t for t in kept if import_graph.timing_figures(t)] == []
+
+
+def _unexplained() -> list[str]:
     unexplained = []
     for module, lines in STRUCTURE.modules.items():
         if lines <= LONG:
@@ -68,7 +126,12 @@ def test_a_long_module_says_why_at_its_top():
         doc = ast.get_docstring(ast.parse(path.read_text())) or ""
         if not any(p.startswith("Long module:") for p in doc.split("\n\n")):
             unexplained.append(module)
-    assert _new("long", unexplained) == [], f"over {LONG} lines without 'Long module:' at the top"
+    return unexplained
+
+
+def test_a_long_module_says_why_at_its_top():
+    unexplained = _new("long", _unexplained())
+    assert unexplained == [], f"over {LONG} lines without 'Long module:' at the top"
 
 
 def test_the_measure_sees_what_it_should():

@@ -30,11 +30,10 @@ its own defaults refined in dt (:mod:`.pairs`, the cheap-scene rule), and with
 
 Cost: a run costs ~ N t_end substeps / (T_c/D * D) particle-steps, so the
 reference (T_c = 0.02 D, 20 steps) costs 4 times the old default
-(0.04 D, 10 steps) and the finer check 8 times. Measured: a reference run of
-the paper case 5 CPU-s, of the dense corner (N = 430) 130 CPU-s; the main
-grid is about 9.5 times the old default's cost over all cases, ~1 CPU-hour,
-the finer check another ~25 CPU-minutes, most of both at the dense corner
-(which is why the documented study ran it with a reduced grid).
+(0.04 D, 10 steps) and the finer check 8 times; most of the cost is at the
+dense corner, which is why the documented study ran it with a reduced grid
+(its measured CPU time: docs/numerics.md, "The figures behind the kernels'
+comments").
 """
 
 from __future__ import annotations

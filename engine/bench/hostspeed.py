@@ -3,8 +3,8 @@
 The benchmarks print it next to their figures because on a shared virtual
 machine the same core runs the same code up to twice as slowly from one
 minute to the next (a busy neighbour on the physical core, the hypervisor's
-scheduling), without any steal time showing: measured here, the loop took
-60-70 ms of CPU in quiet spells and 100-120 ms in busy ones. A figure is
+scheduling), without any steal time showing (the probe's range on this
+machine: docs/numerics.md, "The figures behind the kernels' comments"). A figure is
 comparable with another taken at a similar probe; a before/after ratio
 measured in one run (alternated) needs no correction.
 """

@@ -35,9 +35,10 @@ INV_PI = 1.0 / math.pi
 
 # Minimax coefficients of sin and cos on [-pi/4, pi/4] (Cephes, S. Moshier):
 # about 1 ulp there. The flow needs sin and cos of pi x and pi y for every
-# particle at every step; libm's sin and cos cost ~8 ns a call and are the
-# largest single cost of a step, so the engine reduces the argument once and
-# evaluates both polynomials (no calls, no branches, ~4x faster).
+# particle at every step; libm's sin and cos were the largest single cost of
+# a step, so the engine reduces the argument once and evaluates both
+# polynomials (no calls, no branches; what it saves: `floclab bench calls`,
+# docs/numerics.md, "The figures behind the kernels' comments").
 # tests/engine/dem/test_drag_and_flow.py checks it against math.sin/cos.
 _S = (
     1.58962301576546568060e-10,
@@ -126,8 +127,8 @@ def _cellular_field(flow, x, uf, scratch):
     The sines and cosines are computed in one flat, branch-free loop over all
     2N coordinates (scratch rows of length 2N), which the compiler
     vectorises; evaluating them particle by particle through the (N, 2)
-    layout does not vectorise and was 4x slower (22 vs 5.5 ns a particle,
-    measured).
+    layout does not vectorise and was several times slower (measured:
+    docs/numerics.md, "The figures behind the kernels' comments").
     """
     xf = x.reshape(-1)
     sin_pi = scratch[0]

@@ -145,7 +145,8 @@ def pair_forces(x, u, w, F, T, lists, pair, info, stats):
 
     A row without partners is skipped before its particle's state is read
     (at N = 10 000 from the random start two thirds of the rows are empty;
-    the skip made the whole step 6 % faster). It adds nothing to F[i], which
+    what the skip saves: docs/numerics.md, "The figures behind the kernels'
+    comments"). It adds nothing to F[i], which
     is then +0.0 or a nonzero sum, so skipping its "+= 0.0" changes no bit.
     """
     start = lists.start
@@ -333,8 +334,8 @@ def advance(n_steps, state, lists, step, pair, flow, info, stats):
             ex = x[i, 0] - x_ref[i, 0]
             ey = x[i, 1] - x_ref[i, 1]
             # a count, not a flag set in a branch, so the loop vectorises
-            # (the whole step 11 % faster at N = 10 000); "not <" is also
-            # true for NaN
+            # (measured: docs/numerics.md, "The figures behind the kernels'
+            # comments"); "not <" is also true for NaN
             moved += 0 if ex * ex + ey * ey < lim2 else 1
         velocity_field(flow, x, uf, state.flow_scratch)
         if moved > 0:

@@ -85,8 +85,9 @@ def _listed(dx, dy, Lx, Ly, rc2):
 
     Scalars in, scalars out, on purpose: an inlined numba function that takes
     arrays increfs and decrefs each of them at every call (atomic operations
-    numba does not prune), which made the O(N^2) build at N = 50 cost 34 us,
-    a quarter of all the work of a run; with scalars it costs 4 us.
+    numba does not prune), which made the O(N^2) build of a small scene a
+    large share of its run; with scalars it is a small one (measured:
+    docs/numerics.md, "The list build, mended").
     """
     sx = _image(dx, Lx, 0.5 * Lx)
     dx += sx

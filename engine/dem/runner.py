@@ -90,9 +90,10 @@ def _compiled(dispatcher, args: tuple) -> Callable | None:
     """The compiled specialization of a numba dispatcher for these arguments.
 
     Calling it skips numba's per-call typing of the arguments, which for the
-    record arguments (NamedTuples of arrays and floats) costs ~20 us a call,
-    as much as a few hundred steps of a small scene. None if not found (the
-    dispatcher is then called as usual).
+    record arguments (NamedTuples of arrays and floats) costs as much as
+    many steps of a small scene, at every chunk (measured: ``floclab bench
+    calls``, docs/numerics.md, "The figures behind the kernels' comments").
+    None if not found (the dispatcher is then called as usual).
     """
     sig = tuple(dispatcher.typeof_pyval(a) for a in args)
     cres = dispatcher.overloads.get(sig)

@@ -78,7 +78,8 @@ def log_inputs(St, Co, D, phi, rho_s, W) -> dict[str, np.ndarray]:
     logs = {}
     for name, value in raw.items():
         arr = np.asarray(value, dtype=float)
-        # a scalar (the usual case) is tested as a float: np.all costs ~5 us a call
+        # a scalar (the usual case) is tested as a float: np.all on a 0-d array
+        # costs more than the rest of its evaluation (`floclab bench calls`)
         ok = (
             (math.isfinite(float(arr)) and float(arr) > 0)
             if arr.ndim == 0

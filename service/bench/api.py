@@ -367,7 +367,8 @@ def fill_history(
     with inputs and a summary output, some failed, a few fit-law and sweep
     parents; with ``sweep_runs`` one sweep parent and that many children
     are among them. Returns the sweep parent's id (None without one).
-    Uses executemany inside one BEGIN IMMEDIATE (about 2-5 s for 100 000).
+    Uses executemany inside one BEGIN IMMEDIATE (its time for 100 000:
+    docs/service-internals.md, "Figures behind the code's comments").
     """
     from floclab.service.store import db
     from sqlalchemy import insert

@@ -29,6 +29,10 @@ REGISTRARS = (
 BENCHES = {
     "engine": ("floclab.engine.bench.engine", "engine speed: particle-steps/s, one paper run"),
     "laws": ("floclab.engine.bench.laws", "law evaluation and calibration wall times"),
+    "calls": (
+        "floclab.engine.bench.calls",
+        "per-call costs behind the kernels' comments: a scalar test, sin/cos, a kernel call",
+    ),
     "validate": (
         "floclab.engine.bench.validation",
         "floclab validate over every shipped laboratory series: wall and CPU time",

@@ -163,8 +163,10 @@ class JobStore:
             )
         # The threads of one process queue for the write lock here, asleep,
         # rather than in SQLite's busy handler, which polls with sleeps of up
-        # to 100 ms (the p99 of 50 concurrent submissions); other processes
-        # still meet the busy timeout.
+        # to 100 ms (SQLite's schedule), so those sleeps set the tail latency
+        # of concurrent submissions (docs/service-internals.md, "Figures
+        # behind the code's comments"); other processes still meet the busy
+        # timeout.
         self._write_lock = threading.RLock()
         self._sessions = db.Sessions(self.engine, self._write_lock)
         self._writer = self._sessions.writer

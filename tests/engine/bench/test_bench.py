@@ -1,5 +1,6 @@
-"""The isolation measure of `floclab bench engine --isolation`."""
+"""The isolation measure of `floclab bench engine --isolation`; `floclab bench calls`."""
 
+import json
 from types import SimpleNamespace
 
 import numpy as np
@@ -33,3 +34,14 @@ def test_host_speed_probe_times_its_loop_in_cpu():
     with pytest.raises(ValueError):
         hostspeed.probe_ms(repeat=0)
     assert "3 ms at start, 4 ms at the end" in hostspeed.describe(3.2, 4.4)
+
+
+def test_bench_calls_measures_each_cost_against_its_alternative(capsys):
+    """`floclab bench calls --quick` (docs/numerics.md): every figure measured and printed."""
+    from floclab.service.cli.main import main
+
+    assert main(["bench", "calls", "--quick", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    figures = [v for part in ("scalar_test", "sin_cos", "kernel_call") for v in out[part].values()]
+    assert len(figures) == 6 and all(0 < v < 1e4 for v in figures)
+    assert len(out["probe_ms"]) == 2
