@@ -14,9 +14,8 @@ docs/analysis.md "The campaign". Three designs, all deterministic:
   CSV with a ``#`` header saying which command, engine version and date
   produced them (:func:`write_records_csv`, :func:`read_records_csv`).
 
-:func:`run_local` runs scenes through the engine directly (a process pool,
-no service) and appends each finished run's record to a CSV, so a long
-study can be stopped and resumed.
+The runs themselves go through a service (``floclab campaign``): content
+keys, reuse, resumption and the records' export are its.
 """
 
 from __future__ import annotations
@@ -25,8 +24,7 @@ import csv
 import datetime as dt
 import io
 import math
-import os
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -174,7 +172,7 @@ def oat_requests(
     Each grid holds the input's values across its Table-1 range and the
     paper case's value (phi: the particle counts N that give it), so the
     paper case is in every sweep; a service computes it once and reuses it
-    (content keys). Together they run the scenes of :func:`oat_scenes`.
+    (content keys).
     """
     case = dict(PAPER_CASE)
     points = oat_points(n)
@@ -191,18 +189,6 @@ def oat_requests(
             "n_seeds": int(n_seeds),
         }
     return out
-
-
-def oat_scenes(
-    *, n: int = OAT_VALUES, n_seeds: int = CAMPAIGN_SEEDS, t_end: float = CAMPAIGN_T_END
-) -> list[dict[str, Any]]:
-    """Scene dicts of the one-at-a-time sweeps, each point times seeds 0..n_seeds-1."""
-    scenes = []
-    for point in oat_points(n):
-        fields = {k: v for k, v in point.items() if k != "vary"}
-        for seed in range(n_seeds):
-            scenes.append({**fields, "t_end": float(t_end), "seed": seed})
-    return scenes
 
 
 def _slope(x: np.ndarray, y: np.ndarray, n_boot: int, rng) -> tuple[dict[str, Any], np.ndarray]:
@@ -411,74 +397,3 @@ def provenance(command: str) -> dict[str, str]:
         "engine_version": __version__,
         "date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
     }
-
-
-# -------------------------------------------------------------- local runs
-def _run_one(fields: dict) -> dict:
-    import time
-
-    from floclab.engine.analysis.continuation import simulate
-    from floclab.engine.analysis.observables import summarize
-    from floclab.engine.dem.scene import Scene
-
-    t0 = time.perf_counter()
-    try:
-        result = simulate(Scene.model_validate(fields))
-        rec = record_of(summarize(result), wall_s=time.perf_counter() - t0)
-        rec["particle_steps"] = int(result.stats["particle_steps"])
-    except Exception as exc:  # a failed run is reported, never dropped
-        return {"error": f"{type(exc).__name__}: {exc}", "scene": fields}
-    return rec
-
-
-def _key(fields: dict) -> tuple:
-    return tuple(sorted((k, round(float(v), 12)) for k, v in fields.items() if k != "t_end"))
-
-
-def run_local(
-    scenes: Sequence[dict],
-    out_csv: str | Path,
-    *,
-    processes: int | None = None,
-    command: str = "floclab.engine.campaign.design.run_local",
-    on_record: Callable[[dict], None] | None = None,
-) -> list[dict]:
-    """Run scenes through the engine directly; append each record to ``out_csv``.
-
-    Resumable: scenes whose record (same inputs and seed) is already in
-    ``out_csv`` are not run again. Failed runs are printed and listed in
-    the returned records as {"error", "scene"}; they are not written.
-    """
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    out_csv = Path(out_csv)
-    done: list[dict] = []
-    if out_csv.is_file():
-        done, _ = read_records_csv(out_csv)
-    seen = {
-        _key({k: r[k] for k in ("St", "Co", "D", "rho_s", "W", "N", "seed")}) for r in done if r
-    }
-    todo = []
-    for s in scenes:
-        probe = {k: s[k] for k in ("St", "Co", "D", "rho_s", "W", "N", "seed") if k in s}
-        if _key(probe) not in seen:
-            todo.append(s)
-    if not out_csv.is_file():
-        write_records_csv(out_csv, [], header=provenance(command))
-    failures: list[dict] = []
-    with ProcessPoolExecutor(max_workers=processes or os.cpu_count() or 1) as pool:
-        futures = [pool.submit(_run_one, s) for s in todo]
-        for fut in as_completed(futures):
-            rec = fut.result()
-            if "error" in rec:
-                failures.append(rec)
-                print("failed:", rec, flush=True)
-                continue
-            with open(out_csv, "a", newline="") as fh:
-                csv.DictWriter(fh, fieldnames=RECORD_FIELDS, extrasaction="ignore").writerow(
-                    {k: _cell(rec.get(k)) for k in RECORD_FIELDS}
-                )
-            done.append(rec)
-            if on_record is not None:
-                on_record(rec)
-    return done + failures
