@@ -141,3 +141,16 @@ def test_the_measure_sees_what_it_should():
         i.source == "service.web.app" and i.target.startswith("service.store")
         for i in STRUCTURE.imports
     )
+
+
+def test_the_engine_speaks_no_http():
+    """The service's command line (service/cli/client.py) is the only HTTP client."""
+    clients = {"httpx", "requests", "urllib.request", "http.client", "aiohttp"}
+    found = []
+    for path in sorted((ROOT / "engine").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            found += [f"{path.relative_to(ROOT)}:{node.lineno} {n}" for n in names if n in clients]
+    assert found == []

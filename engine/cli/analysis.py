@@ -9,9 +9,11 @@ object (the top-level parser lives in service/cli/main.py). Each sets
   floclab.engine.io.h5md.read_result) and, for several runs, their ensemble.
 * ``predict``: the law for one suspension, from flags (SI units, or the
   ``--D-p-um`` / ``--c-mg-l`` conveniences; dimensionless with ``--St`` etc.)
-  or from a JSON file holding a PredictRequest. ``--server URL`` POSTs the
-  same request as an OGC execute body ``{"inputs": request}`` to
-  ``URL/processes/predict/execution`` and prints the returned outputs.
+  or from a JSON file holding a PredictRequest. ``--server URL`` runs the
+  same request on a service and prints the returned outputs: through the
+  ``remote_predict(url, request) -> outputs`` that the service's command line
+  (floclab.service.cli, the only HTTP client) sets as the parser's default;
+  the engine itself speaks no HTTP.
 * ``calibrate``: fit a model (or ``all``) on ``--lab-data`` or a CSV
   (Time_min or t_s column, D50_micron or D_um column).
 """
@@ -321,40 +323,6 @@ def predict_body(args) -> dict:
     return body
 
 
-def _predict_remote(url: str, body: dict) -> dict:
-    """POST the request as ``{"inputs": body}``; the outputs, or ValueError with the problem."""
-    import os
-
-    import httpx
-
-    headers = {}
-    token = os.environ.get("FLOCLAB_API_TOKEN")
-    if token:
-        headers["Authorization"] = f"Bearer {token}"
-    resp = httpx.post(
-        url.rstrip("/") + "/processes/predict/execution",
-        json={"inputs": body},
-        headers=headers,
-        timeout=60.0,
-    )
-    if resp.status_code >= 400:
-        try:
-            problem = resp.json()
-        except ValueError:
-            raise ValueError(f"server answered {resp.status_code}: {resp.text[:500]}") from None
-        errors = problem.get("errors") if isinstance(problem, dict) else None
-        detail: object
-        if errors:
-            detail = "; ".join(f"{e.get('field')}: {e.get('message')}" for e in errors)
-        elif isinstance(problem, dict):
-            detail = problem.get("detail") or problem.get("title") or problem
-        else:
-            detail = problem
-        raise ValueError(f"server answered {resp.status_code}: {detail}")
-    data = resp.json()
-    return data.get("outputs", data) if isinstance(data, dict) else data
-
-
 def cmd_predict(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) -> int:
     from floclab.engine import laws  # lazily: scipy and matplotlib are slow to import
     from floclab.engine.plots import figures
@@ -362,9 +330,12 @@ def cmd_predict(args, out: TextIO = sys.stdout, err_out: TextIO = sys.stderr) ->
     try:
         body = predict_body(args)
         if args.server:
+            remote = getattr(args, "remote_predict", None)
+            if remote is None:
+                raise ValueError("--server needs the service's command line (floclab predict)")
             try:
-                result = _predict_remote(args.server, body)
-            except Exception as err:  # httpx errors: report, do not trace back
+                result = remote(args.server, body)
+            except Exception as err:  # a connection's errors: report, do not trace back
                 if isinstance(err, ValueError):
                     raise
                 raise ValueError(f"could not reach {args.server}: {err}") from err

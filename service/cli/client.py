@@ -215,3 +215,26 @@ class Client:
                     f"job {job_id} still {info['status']} after {timeout:.0f} s: {info.get('message')}"
                 )
             time.sleep(poll)
+
+
+def remote_predict(url: str, request: dict) -> dict:
+    """``floclab predict --server URL``: the request run by the service's predict; its outputs.
+
+    A problem answer raises ValueError naming the status and the bad fields (or
+    the detail), which the command prints as its error.
+    """
+    with Client(url, timeout=60.0) as client:
+        try:
+            data = client.run_sync("predict", request)
+        except ApiError as err:
+            problem = err.problem
+            errors = problem.get("errors") if isinstance(problem, dict) else None
+            detail: object
+            if errors:
+                detail = "; ".join(f"{e.get('field')}: {e.get('message')}" for e in errors)
+            elif isinstance(problem, dict):
+                detail = problem.get("detail") or problem.get("title") or problem
+            else:
+                detail = problem
+            raise ValueError(f"server answered {err.status}: {detail}") from None
+    return data.get("outputs", data) if isinstance(data, dict) else data

@@ -247,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in REGISTRARS:
         importlib.import_module(name).register(sub)
+    from floclab.service.cli.client import remote_predict
+
+    sub.choices["predict"].set_defaults(remote_predict=remote_predict)  # the only HTTP client
 
     serve = sub.add_parser("serve", help="start the service (API and local workers)")
     serve.add_argument("--host", help="bind address (default 127.0.0.1, $FLOCLAB_HOST)")

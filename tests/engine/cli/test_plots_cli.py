@@ -225,30 +225,41 @@ def test_predict_command_names_bad_fields():
 
 
 def test_predict_command_server(monkeypatch):
+    """--server goes through the service's client (the engine speaks no HTTP)."""
+    from floclab.service.cli.main import build_parser
+
     seen = {}
 
-    def fake_post(url, json=None, headers=None, timeout=None):
-        seen["url"], seen["json"] = url, json
+    def fake_post(self, url, json=None, headers=None):
+        seen["url"], seen["json"] = str(self.base_url.join(url)), json
         outputs = laws.predict(json["inputs"])
-        return httpx.Response(200, json=outputs, request=httpx.Request("POST", url))
+        return httpx.Response(200, json=outputs, request=httpx.Request("POST", seen["url"]))
 
-    monkeypatch.setattr(httpx, "post", fake_post)
-    code, out, err = run(["predict", *TRAN, "--server", "http://example.test/", "--json"])
+    def run_floclab(argv):
+        args = build_parser().parse_args(argv)
+        out, err = io.StringIO(), io.StringIO()
+        return args.func(args, out=out, err_out=err), out.getvalue(), err.getvalue()
+
+    monkeypatch.setattr(httpx.Client, "post", fake_post)
+    code, out, err = run_floclab(["predict", *TRAN, "--server", "http://example.test/", "--json"])
     assert code == 0, err
     assert seen["url"] == "http://example.test/processes/predict/execution"
     assert seen["json"]["inputs"]["physical"]["D_p"] == pytest.approx(5e-6)
     assert json.loads(out)["D_f_eq_um"] == pytest.approx(89.0, rel=0.03)
 
-    def failing_post(url, json=None, headers=None, timeout=None):
+    def failing_post(self, url, json=None, headers=None):
         problem = {
             "title": "invalid input",
             "errors": [{"field": "inputs.physical.G", "message": "bad"}],
         }
-        return httpx.Response(422, json=problem, request=httpx.Request("POST", url))
+        return httpx.Response(422, json=problem, request=httpx.Request("POST", "http://x/"))
 
-    monkeypatch.setattr(httpx, "post", failing_post)
+    monkeypatch.setattr(httpx.Client, "post", failing_post)
+    code, _, err = run_floclab(["predict", *TRAN, "--server", "http://example.test"])
+    assert code == 2 and "server answered 422: inputs.physical.G: bad" in err
+    # the engine's parser alone has no client: it says so instead of trying
     code, _, err = run(["predict", *TRAN, "--server", "http://example.test"])
-    assert code == 2 and "inputs.physical.G: bad" in err
+    assert code == 2 and "service's command line" in err
 
 
 def test_calibrate_command(tmp_path):
