@@ -101,19 +101,19 @@ def test_a_continued_run_round_trips_through_h5md(tmp_path):
 
 
 def test_every_entry_runs_a_scene_through_the_continuation():
-    """floclab.engine.simulate, the CLI's run and the campaign's runs: one entry."""
+    """floclab.engine.simulate (the service's simulate process) and the CLI's run: one entry."""
     import inspect
 
     import floclab.engine
     from floclab.engine.analysis import continuation
-    from floclab.engine.campaign import design
     from floclab.engine.cli import run
+    from floclab.service.processes import simulate
 
     assert floclab.engine.simulate is continuation.simulate
-    for module in (design, run):
-        source = inspect.getsource(module)
-        assert "engine.analysis.continuation import" in source
-        assert "engine.dem.runner import simulate" not in source
+    assert "from floclab.engine import simulate" in inspect.getsource(simulate.execute)
+    source = inspect.getsource(run)
+    assert "engine.analysis.continuation import" in source
+    assert "engine.dem.runner import simulate" not in source
 
 
 def test_a_scene_without_settle_is_the_engine_s_fixed_run():
