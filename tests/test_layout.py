@@ -30,12 +30,7 @@ KNOWN: dict[str, dict[str, str]] = {
     "upward": {},
     "private": {},
     "timings": {},
-    "long": {
-        "engine.bench.accuracy": "speed's room",
-        "service.bench.api": "speed's room",
-        "engine.dem.scene": "speed's room",
-        "engine.validation.crossval": "validate's room",
-    },
+    "long": {},
 }
 
 STRUCTURE = import_graph.measure(ROOT)

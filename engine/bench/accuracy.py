@@ -34,6 +34,11 @@ reference (T_c = 0.02 D, 20 steps) costs 4 times the old default
 dense corner, which is why the documented study ran it with a reduced grid
 (its measured CPU time: docs/numerics.md, "The figures behind the kernels'
 comments").
+
+Long module: one study whose parts share its cases, settings and record
+format: the runs, the statistics against the reference, the trend fits, the
+tables and figure, the two-particle check and the campaign-cost sample, each
+a section below in that order, used by this one command.
 """
 
 from __future__ import annotations

@@ -23,6 +23,10 @@ Decisions the paper leaves open (docs/model.md §12) are made here:
   slow, cohesion-driven contacts would otherwise get an unbounded stiffness.
 * A run fails loudly when an overlap exceeds ``max_overlap`` (default 0.05 D).
 * The flow has period 2 in x and y, so the box sides must be multiples of 2.
+
+Long module: the Scene is the input schema the engine and the service
+publish: its fields, their validation, the default numerics they resolve to
+and the derived constants are read in one place, beside the decisions above.
 """
 
 from __future__ import annotations

@@ -35,6 +35,10 @@ median over series. Slopes: measured d ln D_eq / d ln G (Strom & Keyvani
 2016) and d ln D_eq / d ln c (Tran et al. 2018), OLS with 95 % intervals,
 against each model's implied slope at the family's central conditions,
 with the range over the leave-one-series-out calibrations as its interval.
+
+Long module: the joint calibration (:func:`fit`, its two stages) and the
+held-out validation that reads it (predictions, errors, slopes, the summary,
+the width check) are one procedure (docs/model.md §13), here in its order.
 """
 
 from __future__ import annotations

@@ -56,6 +56,11 @@ same load on a shared machine.
 
 wrk is Debian's package (``apt-get install -y wrk``); without it the
 benchmark says so and stops.
+
+Long module: one benchmark's parts (wrk and its parsing, the server's CPU
+from /proc, the bulk history, the servers it starts, the alternated phases,
+the floor ratios) measure together and read in the order of a run; none is
+used by another command.
 """
 
 from __future__ import annotations
