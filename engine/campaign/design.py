@@ -331,9 +331,11 @@ def write_records_csv(
     path: str | Path, records: Sequence[dict], *, header: dict[str, str] | None = None
 ) -> int:
     """Write :func:`records_csv_text` to ``path``; returns the number of records."""
+    from floclab.engine.io.atomic import write_text
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(records_csv_text(records, header=header))
+    write_text(path, records_csv_text(records, header=header))
     return len(records)
 
 

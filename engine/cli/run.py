@@ -153,8 +153,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         write_result(result, args.out)
     if args.summary:
+        from floclab.engine.io.atomic import write_text
+
         summary = run_summary(result)
-        Path(args.summary).write_text(json.dumps(summary, indent=1))
+        write_text(args.summary, json.dumps(summary, indent=1))
         for warning in summary.get("warnings", []):
             print(f"floclab run: warning: {warning}", file=sys.stderr)
     st = result.stats

@@ -87,14 +87,16 @@ def cmd_validate(args: argparse.Namespace) -> int:
     except (KeyError, ValueError) as exc:
         raise SystemExit(f"floclab validate: {exc}") from None
     print(table.render(result))
+    from floclab.engine.io.atomic import write_text
+
     if args.json:
-        args.json.write_text(json.dumps(result))
+        write_text(args.json, json.dumps(result))
     if args.write_calibrations:
         from floclab.engine.validation.joint import with_joint_calibrations
 
         path = args.write_calibrations
         doc = json.loads(path.read_text())
-        path.write_text(json.dumps(with_joint_calibrations(doc, result), indent=1) + "\n")
+        write_text(path, json.dumps(with_joint_calibrations(doc, result), indent=1) + "\n")
         print(f"wrote {path}")
     return 0
 

@@ -16,10 +16,14 @@ A file is written under a hidden temporary name in its own folder
 The temporary's name is what :func:`floclab.service.store.files.reconcile`
 recognises as the leftover of a writer that died (``.<job>.h5md.<hex>.tmp``).
 
-Writers: :func:`floclab.engine.io.h5md.write_result` (trajectories, through
-:func:`atomic_path`, since h5py writes by file name),
-:func:`floclab.service.store.files.write_atomic` (figures) and the Dask
-executor's received files (:func:`write_bytes`).
+Writers: :func:`floclab.engine.io.h5md.write_result` (trajectories),
+:func:`floclab.service.store.files.write_atomic` (figures), the Dask
+executor's received files, a backup's manifest (:func:`write_bytes`); the
+command line's result files: ``floclab run --summary``, ``floclab export``
+(through :func:`atomic_path`, since gsd writes by file name), the records
+CSVs (:func:`floclab.engine.campaign.design.write_records_csv`), the width
+table, ``floclab validate --json`` / ``--write-calibrations``
+(:func:`write_text`).
 """
 
 from __future__ import annotations
@@ -66,6 +70,11 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         handle.write(data)
     return path
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` (UTF-8) as the file ``path``, atomically and durably; returns the path."""
+    return write_bytes(path, text.encode("utf-8"))
 
 
 def fsync_folder(folder: Path) -> None:

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 from floclab.engine.dem.result import Result
+from floclab.engine.io.atomic import atomic_path
 
 #: format name -> file extension
 FORMATS = {"gsd": ".gsd", "lammps-dump": ".lammpstrj"}
@@ -38,12 +39,11 @@ PARTICLE_TYPE = "P"
 def export(result: Result, path: str | Path, fmt: str) -> Path:
     """Write ``result`` at ``path`` in format ``fmt`` (a key of FORMATS); returns the path."""
     path = Path(path)
-    if fmt == "gsd":
-        write_gsd(result, path)
-    elif fmt == "lammps-dump":
-        write_lammps_dump(result, path)
-    else:
+    writers = {"gsd": write_gsd, "lammps-dump": write_lammps_dump}
+    if fmt not in writers:
         raise ValueError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}")
+    with atomic_path(path) as tmp:  # a reader sees no file or the whole file
+        writers[fmt](result, tmp)
     return path
 
 

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from floclab.engine.io.atomic import atomic_path
 
 #: the regressors, in this order: ln St, ln Co, ln D, ln phi, ln rho_s, ln(1 + W)
 INPUTS = ("St", "Co", "D", "phi", "rho_s", "W")
@@ -67,7 +68,7 @@ def rows_from_summaries(summaries: Iterable[tuple[str, dict]]) -> list[dict[str,
 def write_csv(path: str | Path, rows: list[dict[str, Any]], header: dict[str, str]) -> Path:
     """The rows as CSV after ``# key: value`` provenance lines."""
     path = Path(path)
-    with open(path, "w", newline="") as fh:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         for k, v in header.items():
             fh.write(f"# {k}: {v}\n")
         w = csv.DictWriter(fh, fieldnames=FIELDS, lineterminator="\n")

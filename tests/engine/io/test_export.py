@@ -87,3 +87,37 @@ def test_unknown_format_and_default_names(tmp_path, result):
         export(result, tmp_path / "x", "xyz")
     assert default_output(tmp_path / "run.h5md", "gsd").name == "run.gsd"
     assert default_output(tmp_path / "run.h5md", "lammps-dump").name == "run.lammpstrj"
+
+
+def test_an_export_that_fails_keeps_what_the_file_held(tmp_path, result, monkeypatch):
+    """Through the one atomic writer: a failed export leaves the old file and no temporary."""
+    import floclab.engine.io.export as export_module
+
+    target = tmp_path / "run.lammpstrj"
+    export(result, target, "lammps-dump")
+    before = target.read_bytes()
+
+    def half_then_fail(res, path):
+        path.write_text("ITEM: TIMESTEP\n")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(export_module, "write_lammps_dump", half_then_fail)
+    with pytest.raises(OSError):
+        export(result, target, "lammps-dump")
+    assert target.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["run.lammpstrj"]
+
+
+def test_the_command_line_s_result_files_go_through_the_atomic_writer():
+    """Every writer of a result file names engine.io.atomic (docs: its module docstring)."""
+    import inspect
+
+    from floclab.engine.campaign import design
+    from floclab.engine.cli import run, validate
+    from floclab.engine.io import export as export_module
+    from floclab.engine.validation import campaign_width
+
+    for module in (design, run, validate, export_module, campaign_width):
+        source = inspect.getsource(module)
+        assert "floclab.engine.io.atomic import" in source, module.__name__
+        assert ".write_text(" not in source.replace("# ", ""), module.__name__
