@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from floclab.engine.io import shipped
+from floclab.engine.io.atomic import write_text
 
 #: id under which the shipped law is served
 FLOCLAB_LAW_ID = "floclab"
@@ -190,7 +191,7 @@ def write_shipped(
         oat_csv=oat_csv,
         validate=True,
     )
-    (folder / shipped.LAW).write_text(json.dumps(doc, indent=1) + "\n")
+    write_text(folder / shipped.LAW, json.dumps(doc, indent=1) + "\n")
     print(f"law: {folder / shipped.LAW}", file=sys.stderr)
     records, header = read_records_csv(records_csv)
     oat = read_records_csv(oat_csv)[0] if oat_csv is not None and oat_csv.is_file() else None
@@ -200,7 +201,7 @@ def write_shipped(
     )
     comparison["floclab_validation"] = doc.get("validation")
     comparison["provenance"] = {**doc["provenance"], "records_header": header}
-    (folder / shipped.COMPARISON).write_text(json.dumps(comparison, indent=1) + "\n")
+    write_text(folder / shipped.COMPARISON, json.dumps(comparison, indent=1) + "\n")
     print(f"comparison: {folder / shipped.COMPARISON}", file=sys.stderr)
     _write_calibrations(folder, doc)
 
@@ -263,7 +264,7 @@ def _write_calibrations(folder: Path, law_doc: dict) -> None:
 
     law = FittedLaw.model_validate(law_doc["law"])
     doc = compute_defaults({law.id: law})
-    (folder / shipped.CALIBRATIONS).write_text(json.dumps(doc, indent=1) + "\n")
+    write_text(folder / shipped.CALIBRATIONS, json.dumps(doc, indent=1) + "\n")
     print(f"calibrations: {folder / shipped.CALIBRATIONS}", file=sys.stderr)
 
 
@@ -304,7 +305,7 @@ def _fit_law(args: argparse.Namespace) -> int:
     )
     text = json.dumps(doc, indent=1) + "\n"
     if args.out:
-        Path(args.out).write_text(text)
+        write_text(args.out, text)
         print(f"law: {args.out}", file=sys.stderr)
     else:
         sys.stdout.write(text)
