@@ -37,7 +37,6 @@ what is not a transition (records, read and insert paths) lives beside it.
 
 from __future__ import annotations
 
-import builtins
 import datetime as dt
 import heapq
 import itertools
@@ -247,8 +246,8 @@ class JobStore:
         return outcome
 
     def submit_many(
-        self, submissions: builtins.list[Submission]
-    ) -> builtins.list[tuple[JobRecord, bool] | Exception]:
+        self, submissions: list[Submission]
+    ) -> list[tuple[JobRecord, bool] | Exception]:
         """:meth:`submit` of each submission, committed together: one transaction and
         one fsync for all of them (what the API's write thread does with the
         submissions that arrived while it committed the previous ones).
@@ -258,10 +257,8 @@ class JobStore:
         returns. If the common transaction fails, each submission is tried
         again in a transaction of its own, so that one bad row fails only itself.
         """
-        outcomes: builtins.list[tuple[JobRecord, bool] | Exception | None] = [None] * len(
-            submissions
-        )
-        prepared: builtins.list[tuple[int, dict[str, Any], str | None]] = []
+        outcomes: list[tuple[JobRecord, bool] | Exception | None] = [None] * len(submissions)
+        prepared: list[tuple[int, dict[str, Any], str | None]] = []
         for i, submission in enumerate(submissions):
             try:
                 prepared.append((i, self._values(submission), submission.idempotency_key))
@@ -287,11 +284,11 @@ class JobStore:
                 outcomes[i] = IdempotencyConflict(cast(str, key), existing.id)
             else:
                 outcomes[i] = (existing, False)
-        return cast(builtins.list[tuple[JobRecord, bool] | Exception], outcomes)
+        return cast(list[tuple[JobRecord, bool] | Exception], outcomes)
 
     def _insert_many(
-        self, jobs: builtins.list[tuple[dict[str, Any], str | None]]
-    ) -> builtins.list[tuple[JobRecord | None, str | None] | Exception]:
+        self, jobs: list[tuple[dict[str, Any], str | None]]
+    ) -> list[tuple[JobRecord | None, str | None] | Exception]:
         """Each job inserted (or its key's job found), together if possible, under the
         write lock."""
         if not jobs:
@@ -301,7 +298,7 @@ class JobStore:
         except Exception as exc:
             if len(jobs) == 1:
                 return [exc]
-        answers: builtins.list[tuple[JobRecord | None, str | None] | Exception] = []
+        answers: list[tuple[JobRecord | None, str | None] | Exception] = []
         for values, key in jobs:
             try:
                 answers.append(self._submits.submit(values, key))
@@ -383,14 +380,14 @@ class JobStore:
             return {}
         return self._reads.get_many(ids)
 
-    def list(
+    def list_jobs(
         self,
         status: str | Iterable[str] | None = None,
         process: str | Iterable[str] | None = None,
         parent_id: str | None = None,
         limit: int = 100,
         offset: int = 0,
-    ) -> tuple[builtins.list[JobRecord], int]:
+    ) -> tuple[list[JobRecord], int]:
         """Jobs newest first, filtered; returns ``(page, total matching)``.
 
         See :meth:`page` for keyset pagination (what the API's links use).
@@ -423,11 +420,11 @@ class JobStore:
         if statuses == [] or processes == []:
             return JobPage([], 0 if count else None, None)
         by_index = processes if parent_id is None else None  # with a parent: a plain filter
-        status_values: builtins.list[str | None] = [*statuses] if statuses else [None]
-        process_values: builtins.list[str | None] = [*by_index] if by_index else [None]
+        status_values: list[str | None] = [*statuses] if statuses else [None]
+        process_values: list[str | None] = [*by_index] if by_index else [None]
         combos = list(itertools.product(status_values, process_values))
         want = offset + limit + 1
-        arms: builtins.list[tuple[str | None, builtins.list[str] | None]]
+        arms: list[tuple[str | None, list[str] | None]]
         if len(combos) > MAX_LIST_ARMS:  # a pathological filter list: correct, not flat
             arms = [(None, processes if parent_id is None else None)]
         else:
@@ -440,7 +437,7 @@ class JobStore:
         cursor = Cursor(rows[-1].created, rows[-1].id) if more and rows else None
         return JobPage(rows, total, cursor)
 
-    def children(self, parent_id: str) -> builtins.list[JobRecord]:
+    def children(self, parent_id: str) -> list[JobRecord]:
         """All children of a sweep parent, in submission order."""
         with self._sessions.read() as s:
             rows = s.scalars(
@@ -448,7 +445,7 @@ class JobStore:
             ).all()
             return [record_of(j) for j in rows]
 
-    def fits_of(self, sweep_id: str, limit: int) -> builtins.list[JobRecord]:
+    def fits_of(self, sweep_id: str, limit: int) -> list[JobRecord]:
         """Successful fit-law jobs naming ``sweep_id`` among their ``job_ids``, newest
         first, at most ``limit``. On SQLite the (process, status, created, id) index
         gives the order and json_each the match, so the newest costs one row however
@@ -458,7 +455,7 @@ class JobStore:
                 ids = [row[0] for row in conn.execute(_FITS_OF, {"sweep": sweep_id, "n": limit})]
             found = self.get_many(ids)
             return [found[i] for i in ids if i in found]
-        jobs, _ = self.list(status=SUCCESSFUL, process="fit-law", limit=1000)
+        jobs, _ = self.list_jobs(status=SUCCESSFUL, process="fit-law", limit=1000)
         return [j for j in jobs if sweep_id in (j.inputs.get("job_ids") or [])][:limit]
 
     def counts(self) -> dict[str, int]:
@@ -690,7 +687,7 @@ class JobStore:
             )
             return cast(CursorResult[Any], result).rowcount == 1  # an UPDATE's result
 
-    def requeue_expired(self, now: dt.datetime | None = None) -> builtins.list[JobRecord]:
+    def requeue_expired(self, now: dt.datetime | None = None) -> list[JobRecord]:
         """Queue again the running jobs whose lease has passed (their worker died).
 
         A job that has used all its attempts is failed instead, with the
@@ -733,11 +730,11 @@ class JobStore:
         self,
         parent_id: str,
         worker_id: str,
-        children: builtins.list[tuple[str, dict]],
+        children: list[tuple[str, dict]],
         *,
         outputs: dict | None = None,
         reuse: Callable[[str, str], bool] | None = None,
-    ) -> builtins.list[JobRecord]:
+    ) -> list[JobRecord]:
         """Insert a parent's child jobs and release the parent, in one transaction.
 
         The parent stays ``running`` without worker or lease; its progress
@@ -882,7 +879,7 @@ class JobStore:
             )
             return int(cast(CursorResult[Any], result).rowcount or 0)  # an UPDATE's result
 
-    def release_running(self, worker_prefix: str, message: str) -> builtins.list[JobRecord]:
+    def release_running(self, worker_prefix: str, message: str) -> list[JobRecord]:
         """Give back to the queue every running job whose worker id starts with
         ``worker_prefix`` (the tasks of a previous service run, which can no
         longer report to anyone). The attempts are not counted."""

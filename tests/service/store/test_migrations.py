@@ -134,15 +134,15 @@ def test_upgrade_from_0001_keeps_rows_and_adds_indexes_and_counts(tmp_path):
     store = JobStore(url)
     try:
         # the old rows read back through the new queries, newest first
-        jobs, total = store.list(limit=100)
+        jobs, total = store.list_jobs(limit=100)
         assert total == len(rows) == 13
         assert [j.id for j in jobs] == [r["id"] for r in reversed(rows)]
-        runs, n_runs = store.list(parent_id=rows[0]["id"], status="accepted")
+        runs, n_runs = store.list_jobs(parent_id=rows[0]["id"], status="accepted")
         assert n_runs == 3 and {j.id for j in runs} == {rows[i]["id"] for i in (1, 2, 4)}
         assert store.laws.get("fit-1")["source_job_id"] == rows[-1]["id"]
         # the triggers keep the counts from now on: insert, status change
         job, _ = store.submit("simulate", {"seed": 99})
-        assert store.list(status="accepted", process="simulate")[1] == 4
+        assert store.list_jobs(status="accepted", process="simulate")[1] == 4
         claimed = store.claim("w1")
         assert claimed is not None and claimed.id == rows[1]["id"]  # oldest accepted first
         assert store.counts() == {
@@ -153,7 +153,7 @@ def test_upgrade_from_0001_keeps_rows_and_adds_indexes_and_counts(tmp_path):
             "dismissed": 0,
         }
         store.dismiss(job.id)
-        assert store.list(status="dismissed")[1] == 1
+        assert store.list_jobs(status="dismissed")[1] == 1
     finally:
         store.close()
 

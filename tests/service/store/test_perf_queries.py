@@ -195,7 +195,7 @@ def test_keyset_pages_neither_repeat_nor_miss_while_jobs_are_inserted(tmp_path, 
                     for k in range(7)
                 ],
             )
-        before, _ = store.list(limit=1000)
+        before, _ = store.list_jobs(limit=1000)
         before_ids = [j.id for j in before]
         inserted: list[str] = []
 
@@ -204,7 +204,7 @@ def test_keyset_pages_neither_repeat_nor_miss_while_jobs_are_inserted(tmp_path, 
                 inserted.append(store.submit("simulate", {"seed": len(inserted) + 100})[0].id)
 
         for limit in (1, 3, 7, 10):
-            now = [j.id for j in store.list(limit=1000)[0]]
+            now = [j.id for j in store.list_jobs(limit=1000)[0]]
             seen = _all_pages(store, limit, insert_two)
             assert seen == now, limit  # the same jobs, once each, newest first
         assert len(inserted) > 0 and not set(inserted) & set(before_ids)
@@ -228,7 +228,7 @@ def test_keyset_pages_neither_repeat_nor_miss_while_jobs_are_inserted(tmp_path, 
         for t in threads:
             t.start()
         try:
-            now = [j.id for j in store.list(limit=1000)[0]]
+            now = [j.id for j in store.list_jobs(limit=1000)[0]]
             seen = _all_pages(store, 5)
         finally:
             stop.set()

@@ -145,7 +145,7 @@ def test_a_failed_sqlite3_submission_leaves_nothing_and_the_store_usable(store):
         store.submit("simulate", {"N": 3}, parent_id="no-such-job")
     assert not store._submits.connection().in_transaction
     job, created = store.submit("simulate", {"N": 3})
-    assert created and store.list()[1] == 1
+    assert created and store.list_jobs()[1] == 1
 
 
 # -------------------------------------------------------------- submission
@@ -155,11 +155,11 @@ def test_submit_get_list(store):
     b, _ = store.submit("sweep", {"grid": {}})
     assert store.get(a.id) == a
     assert store.get("missing") is None
-    jobs, total = store.list()
+    jobs, total = store.list_jobs()
     assert total == 2 and [j.id for j in jobs] == [b.id, a.id]  # newest first
-    jobs, total = store.list(process="simulate")
+    jobs, total = store.list_jobs(process="simulate")
     assert total == 1 and jobs[0].id == a.id
-    jobs, total = store.list(status=["accepted"], limit=1, offset=1)
+    jobs, total = store.list_jobs(status=["accepted"], limit=1, offset=1)
     assert total == 2 and len(jobs) == 1
     assert a.to_dict()["created"].endswith("+00:00")
 
@@ -171,7 +171,7 @@ def test_idempotent_submission(store):
     with pytest.raises(IdempotencyConflict) as err:
         store.submit("simulate", {"N": 11}, idempotency_key="k1")
     assert first.id in str(err.value)
-    assert store.list()[1] == 1
+    assert store.list_jobs()[1] == 1
 
 
 @pytest.mark.parametrize("through", ["sqlite3", "sqlalchemy"])
@@ -203,7 +203,7 @@ def test_submissions_committed_together_answer_each_as_submit_would(url, through
         assert keyed[1] and same == (keyed[0], False)
         assert isinstance(reserved, ReservedIdempotencyKey)
         assert sweep[1] and sweep[0].max_attempts == 7
-        assert store.list()[1] == 4  # the first job and three new ones
+        assert store.list_jobs()[1] == 4  # the first job and three new ones
         if store.reads_locally:
             assert commits == ["COMMIT"]  # one transaction, one fsync
     finally:
@@ -223,7 +223,7 @@ def test_a_row_that_fails_in_a_batch_fails_only_itself(store, monkeypatch):
         [Submission("simulate", {"N": 1}), Submission("x", {"bad": True}), Submission("y", {})]
     )
     assert isinstance(bad, sqlite3.IntegrityError)
-    assert good[1] and other[1] and store.list()[1] == 2
+    assert good[1] and other[1] and store.list_jobs()[1] == 2
     with pytest.raises(sqlite3.IntegrityError):
         store.submit("x", {"bad": True})
 
@@ -391,7 +391,7 @@ def test_sweep_parent_follows_children(store):
     assert p.outputs["counts"]["successful"] == 1 and p.outputs["counts"]["failed"] == 1
     assert "1 of 2 runs successful" in p.message
     assert [c.id for c in store.children(parent.id)] == [k.id for k in kids]
-    assert store.list(parent_id=parent.id)[1] == 2
+    assert store.list_jobs(parent_id=parent.id)[1] == 2
 
 
 def test_a_client_key_like_a_child_key_is_never_adopted_as_a_child(store):

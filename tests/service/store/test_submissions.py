@@ -62,7 +62,7 @@ def test_concurrent_submissions_share_commits_and_each_gets_its_job(tmp_path: Pa
     assert sum(batches) == 40 and len(batches) < 20, batches
     store = JobStore(app.state.settings.database_url)  # after the app stopped: committed
     try:
-        assert {j.id for j in store.list(limit=100)[0]} == ids
+        assert {j.id for j in store.list_jobs(limit=100)[0]} == ids
     finally:
         store.close()
 

@@ -352,7 +352,7 @@ def test_a_refit_after_the_page_was_seen_redraws_the_sweeps_law_figures(server, 
     store = JobStore(f"sqlite:///{server.data_dir / 'floclab.sqlite'}")
     try:
         fits = data.fit_law_jobs(store, jobs["sweep"])
-        every, _ = store.list(status="successful", process="fit-law", limit=1000)
+        every, _ = store.list_jobs(status="successful", process="fit-law", limit=1000)
     finally:
         store.close()
     assert [j.id for j in fits] == [fit["jobID"], jobs["fit"]]
