@@ -38,6 +38,24 @@ exponential does not follow (the fit's asymptote can sit on a slow tail).
 Both terms are relative: no absolute number of flocs. A fit says
 ``settled``, and ``precise`` (se <= precision * N_f,min) when asked.
 
+The equilibrium estimate (``n_f_eq``, :func:`equilibrium_estimate`). A
+settled run's estimate is its window mean. A run that did not settle (one
+that reached its continuation cap, ``capped``) is estimated by the mean of
+N_f over its last quarter, 3 t_run/4 <= t <= t_run (``n_f_tail``), the rule
+``"tail"``. Why, measured (docs/analysis.md "The equilibrium of a capped
+run"): 29 capped campaign runs re-run with the same scene and seed to
+t = 2400 (the first 600 bitwise the shipped runs) show that most capped
+runs are not still decaying smoothly but sit on a plateau — N_f constant,
+often for thousands of time units, with a rare coalescence now and then;
+the exponential through the whole run misses such a staircase (its
+asymptote falls between two steps and scatters from seed to seed), and
+the window mean still holds the early decay. Against the long runs (their
+mean over 1200..2400) the last-quarter mean at t = 600 is within 5 % on 17
+of the 29 and biased by -0.16 in ln N_max on average (median 0; sd 0.33), the free
+fit's asymptote -0.10 (sd 0.51), the window mean -0.31 (sd 0.34). The bias
+is stated, not corrected: it comes from the late coalescences the run had
+not yet made, which nothing in the run predicts.
+
 Degenerate decays. When the fitted e-folding time 1/|b| is shorter than the
 first output interval (|b| * dt_out > 1: nearly all of the decay happened
 before the first sample, e.g. a single bond in the first interval), b is not
@@ -71,6 +89,10 @@ WINDOW_START = 0.25
 SETTLE_REL = 0.05
 #: ... or below this many standard errors of the window mean
 SETTLE_Z = 2.0
+#: share of the run at whose start the tail of an unsettled run's estimate begins
+TAIL_START = 0.75
+#: the rules of the equilibrium estimate n_f_eq (module docstring)
+EQ_RULES = ("window", "tail")
 #: window constant of the integrated autocorrelation time (Sokal 1997)
 SOKAL_C = 5.0
 #: legacy: the absolute excess [flocs] of estimator 1, read only from summaries
@@ -129,7 +151,8 @@ class NfFit:
     [flocs]; drift: the half-window difference (part of trend);
     precise: n_f_min_se <= precision * n_f_min (None when not asked);
     b_censored, b_note: the degenerate-decay rule; dt_out: the first output
-    interval.
+    interval. n_f_tail: the mean over the run's last quarter; n_f_eq, eq_rule:
+    the equilibrium estimate and its rule (:func:`equilibrium_estimate`).
     """
 
     n_particles: int
@@ -153,13 +176,24 @@ class NfFit:
     b_censored: bool = False
     b_note: str | None = None
     dt_out: float | None = None
+    n_f_tail: float | None = None
+    n_f_eq: float | None = None
+    eq_rule: str | None = None
 
     def as_dict(self) -> dict:
         d = asdict(self)
         d["window"] = [float(self.window[0]), float(self.window[1])]
         for k in ("n_f_int", "n_f_min", "b", "rms", "unsettled", "trend", "drift", "tolerance"):
             d[k] = float(d[k])
-        for k in ("b_se", "n_f_min_se", "n_f_asymptote", "n_f_asymptote_se", "dt_out"):
+        for k in (
+            "b_se",
+            "n_f_min_se",
+            "n_f_asymptote",
+            "n_f_asymptote_se",
+            "dt_out",
+            "n_f_tail",
+            "n_f_eq",
+        ):
             if d[k] is not None:
                 d[k] = float(d[k]) if math.isfinite(d[k]) else None  # strict JSON has no NaN
         d["settled"] = bool(self.settled)
@@ -205,6 +239,19 @@ def correlated_se(values: np.ndarray) -> float | None:
             break
     tau = max(tau, 1.0)
     return float(math.sqrt(var * tau / n))
+
+
+def tail_mean(t: np.ndarray, y: np.ndarray) -> float:
+    """Mean of N_f over the run's last quarter, t0 + TAIL_START (t_end - t0) <= t <= t_end."""
+    t = np.asarray(t, dtype=float)
+    start = t[0] + TAIL_START * (t[-1] - t[0])
+    return float(np.asarray(y, dtype=float)[t >= start - 1e-9 * max(1.0, abs(t[-1]))].mean())
+
+
+def equilibrium_estimate(settled: bool, window_mean: float, tail: float) -> tuple[float, str]:
+    """The run's equilibrium N_f and its rule: the window mean when settled, else the
+    last quarter's mean (module docstring: why, and its bias on capped runs)."""
+    return (float(window_mean), "window") if settled else (float(tail), "tail")
 
 
 def settling(
@@ -296,6 +343,8 @@ def fit_nf(
     asymptote, asymptote_se = free[1], free[5]
     test = settling(t, y, window, window_mean, asymptote, nf_model(tt, free[0], free[1], free[2]))
     unsettled = float((n_int - n_min) * math.exp(b * (window[0] - t[0]))) if b < 0 else 0.0
+    tail = tail_mean(t, y)
+    n_eq, rule = equilibrium_estimate(test["settled"], window_mean, tail)
     dt_out = float(t[1] - t[0])
     censored = b < 0 and -b * dt_out > 1.0
     note = (
@@ -329,6 +378,9 @@ def fit_nf(
         b_censored=bool(censored),
         b_note=note,
         dt_out=dt_out,
+        n_f_tail=tail,
+        n_f_eq=n_eq,
+        eq_rule=rule,
     )
 
 
@@ -495,7 +547,9 @@ def summarize(result) -> dict:
     """JSON-safe summary of one run (a floclab.engine.dem.result.Result).
 
     Keys: t, n_f (lists), n_particles, completed, window, n_f_int, n_f_min
-    (the window mean), n_f_asymptote (the free fit's), b, b_se, t_char
+    (the window mean), n_f_asymptote (the free fit's), n_f_eq and eq_rule
+    (the equilibrium estimate: the window mean of a settled run, the last
+    quarter's mean of an unsettled one), b, b_se, t_char
     (None = undefined), fit (NfFit.as_dict()), size_distribution (with its
     log-normal mu, sigma, ks, r2), n_max (= N / n_f_min), record (the run's
     St, Co, D, phi, rho_s, W, N, n_f_min, b, seed and the estimate's
@@ -528,6 +582,8 @@ def summarize(result) -> dict:
         "n_f_int": fit.n_f_int,
         "n_f_min": fit.n_f_min,
         "n_f_asymptote": fd["n_f_asymptote"],
+        "n_f_eq": fd["n_f_eq"],
+        "eq_rule": fit.eq_rule,
         "b": fit.b,
         "b_se": fd["b_se"],
         "t_char": fit.t_char,
@@ -548,6 +604,8 @@ def summarize(result) -> dict:
             "n_f_min_se": fd["n_f_min_se"],
             "n_f_asymptote": fd["n_f_asymptote"],
             "n_f_asymptote_se": fd["n_f_asymptote_se"],
+            "n_f_eq": fd["n_f_eq"],
+            "eq_rule": fit.eq_rule,
             "trend": fd["trend"],
             "tolerance": fd["tolerance"],
             "b_censored": fd["b_censored"],
@@ -575,7 +633,9 @@ def unsettled_warning(fit: NfFit, t_end: float | None = None, *, capped: bool = 
         f"{fit.n_f_min:.3g}, the fit's asymptote "
         + ("n/a" if fit.n_f_asymptote is None else f"{fit.n_f_asymptote:.3g}")
         + f"; tolerance {fit.tolerance:.3g} = max({SETTLE_REL:g} N_f,min, "
-        f"{SETTLE_Z:g} se)), so N_f,min is biased high"
+        f"{SETTLE_Z:g} se)), so N_f,min is biased high; the equilibrium estimate n_f_eq is "
+        + ("n/a" if fit.n_f_eq is None else f"{fit.n_f_eq:.3g}")
+        + " (the last quarter's mean)"
     )
     if capped:
         text += "; the run reached its continuation cap (t_max) before it settled"

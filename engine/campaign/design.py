@@ -67,6 +67,8 @@ RECORD_FIELDS = (
     "n_f_min_se",
     "n_f_asymptote",
     "n_f_asymptote_se",
+    "n_f_eq",
+    "eq_rule",
     "trend",
     "tolerance",
     "b_censored",
@@ -81,7 +83,7 @@ _BOOL_FIELDS = ("unsettled", "b_censored", "capped")
 #: fitted excess N_f - N_f,min at the window's start [flocs] above which a run
 #: had not settled (engine.analysis.observables: half the resolution of a count)
 UNSETTLED_THRESHOLD = 0.5
-_STR_FIELDS = ("job_id",)
+_STR_FIELDS = ("job_id", "eq_rule")
 
 
 def campaign_request(
@@ -288,7 +290,8 @@ def oat_exponents(
 def record_of(summary: dict, *, job_id: str | None = None, wall_s: float | None = None) -> dict:
     """The per-run record of a run summary (engine.analysis.summarize output).
 
-    summarize's ``record`` (inputs, N, seed, n_f_min, b and the estimate's
+    summarize's ``record`` (inputs, N, seed, n_f_min, b, the equilibrium
+    estimate n_f_eq with its rule eq_rule, and the estimate's
     diagnostics: n_f_min_se, n_f_asymptote(_se), trend, tolerance,
     b_censored, t_run, capped) plus t_char (None: undefined), unsettled (the
     settling test failed), the fit's excess at the window start [flocs], the

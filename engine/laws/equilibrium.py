@@ -6,6 +6,9 @@ N_f(t) = (N_f,int - N_f,min) e^(b t) + N_f,min behind it. For a run that had
 not settled the window mean is biased high, because the fitted curve is
 still falling in the window. What a record allows, in order:
 
+* a record that carries ``n_f_eq`` (the run estimator's equilibrium
+  estimate, engine.analysis.observables: the window mean of a settled run,
+  the last quarter's mean of an unsettled one, ``eq_rule``): that;
 * a settled run: its window mean (the settled records' window follows the
   run's length: issue 22 part 1);
 * a run flagged ``unsettled`` whose record carries ``n_f_asymptote`` (the
@@ -63,7 +66,7 @@ class RunEstimates:
     N: np.ndarray
     n_f_window: np.ndarray  # the window mean as recorded
     n_f_eq: np.ndarray  # the equilibrium estimate used (module doc)
-    source: np.ndarray  # 'asymptote-field', 'fit-asymptote' or 'window'
+    source: np.ndarray  # 'record', 'asymptote-field', 'fit-asymptote' or 'window'
     censor: np.ndarray  # +1: N_max >= N; -1: N_max <= 1; 0: a value
     b: np.ndarray
     b_ok: np.ndarray  # usable for the b fits
@@ -123,16 +126,23 @@ def run_estimates(records: Sequence[dict], *, correct: bool = True) -> RunEstima
     unsettled = np.array([bool(_get(r, "unsettled", False)) for r in records])
     asym = np.array([float(_get(r, "n_f_asymptote", math.nan)) for r in records])
     capped = np.array([str(_get(r, "capped", "")).lower() in ("1", "true") for r in records])
+    eq = np.array([float(_get(r, "n_f_eq", math.nan)) for r in records])
     source = np.full(len(records), "window", dtype=object)
     n_eq = n_win.copy()
     if correct:
-        has = np.isfinite(asym) & unsettled
+        own = np.isfinite(eq)
+        n_eq[own] = np.clip(eq[own], 1.0, N[own])
+        source[own] = "record"
+        has = ~own & np.isfinite(asym) & unsettled
         n_eq[has] = np.clip(asym[has], 1.0, N[has])
         source[has] = "asymptote-field"
-        fix = ~has & unsettled & (b < 0)
+        fix = ~own & ~has & unsettled & (b < 0)
         n_eq[fix] = fit_asymptote(n_win[fix], N[fix], b[fix])
         source[fix] = "fit-asymptote"
-    censor = np.where(n_win <= 1.0, 1, np.where(n_win >= N, -1, 0))
+    # the box's bounds: on the run's own estimate when it gives one (a capped run whose
+    # last quarter is one floc ended in one floc), else on the window mean as recorded
+    basis = np.where(source == "record", n_eq, n_win)
+    censor = np.where(basis <= 1.0, 1, np.where(basis >= N, -1, 0))
     # a run that ended in one floc is censored whatever its correction says
     n_eq = np.where(censor == 1, 1.0, np.where(censor == -1, N, n_eq))
     b_ok = np.ones(len(records), dtype=bool)

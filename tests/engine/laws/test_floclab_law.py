@@ -89,6 +89,17 @@ def test_degenerate_b_and_censored_runs_follow_their_rules():
     runs = equilibrium.run_estimates(new)
     assert list(runs.n_f_eq) == [6.0, 5.5] and list(runs.source) == ["window", "asymptote-field"]
     assert list(runs.b_ok) == [True, False] and list(runs.capped) == [False, True]
+    # estimator 3's records say their own estimate (a capped run: its last quarter's
+    # mean), which wins over the asymptote; the box's bounds are judged on it
+    own = [
+        {**new[1], "n_f_eq": 4.0, "eq_rule": "tail"},
+        {**new[1], "n_f_eq": 1.0, "eq_rule": "tail"},  # ended in one floc
+        {**new[0], "n_f_eq": 6.0, "eq_rule": "window"},
+    ]
+    runs = equilibrium.run_estimates(own)
+    assert list(runs.n_f_eq) == [4.0, 1.0, 6.0] and list(runs.source) == ["record"] * 3
+    assert list(runs.censor) == [0, 1, 0]
+    assert list(equilibrium.run_estimates(own, correct=False).n_f_eq) == [6.0, 6.0, 6.0]
 
 
 def test_tobit_fit_recovers_exponents_through_the_box_bounds():
@@ -296,11 +307,13 @@ def test_cross_validated_n_max_in_each_region(cv, records, region):
 
 def test_noise_ceiling_is_what_seed_scatter_allows(records):
     """Window means as recorded: 86 % on the settled records; the estimates the law is
-    fitted on (the capped runs' free-fit asymptotes, extrapolations) scatter more: 77 %."""
+    fitted on (n_f_eq: the capped runs' last-quarter means, docs/analysis.md "The
+    equilibrium of a capped run") 82 % (their free-fit asymptotes gave 77 %)."""
     raw = validation.noise_ceiling(equilibrium.run_estimates(records, correct=False))
     assert raw["all"]["share_within_30pct"] == pytest.approx(0.859, abs=0.01)
     corrected = validation.noise_ceiling(equilibrium.run_estimates(records))
-    assert corrected["all"]["share_within_30pct"] == pytest.approx(0.767, abs=0.01)
+    assert corrected["all"]["share_within_30pct"] == pytest.approx(0.819, abs=0.01)
+    assert corrected["W < 1/pi"]["share_within_30pct"] == pytest.approx(0.787, abs=0.01)
 
 
 def test_law_along_the_sweeps_matches_the_one_at_a_time_exponents(law, oat):
