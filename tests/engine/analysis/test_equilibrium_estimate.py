@@ -66,7 +66,7 @@ def test_tail_mean_is_the_mean_of_the_last_quarter_of_any_grid():
 
 
 def test_the_summary_and_record_carry_the_estimate():
-    from floclab.engine.dem.runner import simulate
+    from floclab.engine.analysis.continuation import simulate
     from floclab.engine.dem.scene import Scene
 
     result = simulate(Scene(N=30, D=0.1, St=0.1, Co=5e-4, seed=3, t_end=4.0))

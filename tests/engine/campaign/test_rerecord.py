@@ -7,10 +7,10 @@ lower cap, and a record from the H5MD file the record of the run itself.
 
 import numpy as np
 import pytest
+from floclab.engine.analysis.continuation import simulate
 from floclab.engine.analysis.observables import summarize
 from floclab.engine.campaign.design import record_of
 from floclab.engine.campaign.rerecord import record_from_trajectory, truncated
-from floclab.engine.dem.runner import simulate
 from floclab.engine.dem.scene import Scene
 from floclab.engine.io.h5md import write_result
 
