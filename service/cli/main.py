@@ -43,6 +43,10 @@ BENCHES = {
         "floclab.engine.bench.levers",
         "what early stop, a T_c ceiling by region and a state-chosen dt save on runs made",
     ),
+    "capped": (
+        "floclab.engine.bench.capped",
+        "a capped run's equilibrium estimate: candidates against runs re-run far past the cap",
+    ),
     "api": (
         "floclab.service.bench.api",
         "server CPU per request, req/s and latency of the API under wrk (empty and 100 000 jobs)",
