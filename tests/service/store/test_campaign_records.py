@@ -13,7 +13,7 @@ import json
 import pytest
 from floclab.engine.campaign.design import read_records_csv, write_records_csv
 from floclab.engine.campaign.sweep import expand
-from floclab.service.cli.campaign import campaign_records
+from floclab.service.cli.records import campaign_records
 from floclab.service.processes.base import JobContext
 from floclab.service.processes.simulate import execute
 from floclab.service.store import db
