@@ -41,13 +41,14 @@ from floclab.service.web.api import (
 from floclab.service.web.api.body_limit import BodySizeLimit
 from floclab.service.web.api.deps import store_threads
 from floclab.service.web.api.lean_execution import LeanExecution
+from floclab.service.web.api.lean_status import LeanStatus
 from floclab.service.web.api.methods import HeadAndOptions
 from floclab.service.web.api.submissions import SubmissionBatcher
 from floclab.service.web.auth import WriteGuard
 from floclab.service.web.report import router as report_router
 from floclab.service.web.sse import JobWatcher
 from floclab.service.web.startup import JobHost
-from starlette.types import Receive, Scope, Send
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 
 @asynccontextmanager
@@ -80,13 +81,14 @@ async def lifespan(app: FastAPI):
 
 
 class FloclabApp(FastAPI):
-    """FastAPI with the lean execution path in front of all of its layers.
+    """FastAPI with the lean paths in front of all of its layers.
 
-    A plain synchronous predict or submission is answered by :attr:`lean`
-    (api/lean_execution.py) before FastAPI's own ``__call__`` (its telemetry
-    check), Starlette's, its error and body-limit middleware and ours run:
-    in a profile of uvicorn answering predicts at one connection, those
-    layers held 19 % of the event loop's samples. Everything else, and
+    A plain synchronous predict or submission (api/lean_execution.py) and a
+    plain ``GET /jobs/{id}`` (api/lean_status.py) are answered by
+    :attr:`lean` before FastAPI's own ``__call__`` (its telemetry check),
+    Starlette's, its error and body-limit middleware and ours run: in a
+    profile of uvicorn answering predicts at one connection, those layers
+    held 19 % of the event loop's samples. Everything else, and
     whatever the lean path hands on, goes through the whole app
     (:meth:`full_stack`). ``lean = None`` (as ``create_app(lean_path=False)``
     builds it): every request takes the route.
@@ -97,7 +99,7 @@ class FloclabApp(FastAPI):
     (:meth:`add_middleware`), so the app stays correct, only slower.
     """
 
-    lean: LeanExecution | None = None
+    lean: ASGIApp | None = None
 
     def add_middleware(self, middleware_class: Any, *args: Any, **kwargs: Any) -> None:
         super().add_middleware(middleware_class, *args, **kwargs)
@@ -181,7 +183,7 @@ def create_app(
         # in front of everything: a plain synchronous predict or submission is
         # answered before any layer runs, or handed to them untouched (set after
         # the middleware above: a middleware added from now on turns it off)
-        app.lean = LeanExecution(app.full_stack, router_app=app)
+        app.lean = LeanStatus(LeanExecution(app.full_stack, router_app=app), router_app=app)
     for module in (landing, processes, jobs, sweeps, laws, calibrations):
         app.include_router(module.router)
     app.include_router(report_router)

@@ -66,7 +66,12 @@ def wants_html(request: Request) -> bool:
     f = request.query_params.get("f")
     if f is not None:
         return f.lower() == "html"
-    ranks = _ranks(request.headers.get("accept", ""))
+    return accepts_html(request.headers.get("accept", ""))
+
+
+def accepts_html(accept: str) -> bool:
+    """True when an Accept header prefers text/html (at least as much as JSON)."""
+    ranks = _ranks(accept)
     html = ranks.get(HTML_TYPE, 0.0)
     return html > 0 and html >= ranks.get("application/json", 0.0)
 
