@@ -21,7 +21,7 @@ def check_references(request: Any, store: Any) -> None:
     queued predict cannot fail later for an unknown reference)."""
     from floclab.engine.laws.prediction import NO_CALIBRATION
 
-    if request.law not in (None, "paper") and store.laws.get(request.law) is None:
+    if request.law not in (None, "paper") and not store.laws.exists(request.law):
         known = ", ".join(item["id"] for item in store.laws.list()) or "none"
         raise InputError([(("law",), f"no law with id {request.law!r}; known laws: {known}")])
     if request.calibration not in (None, NO_CALIBRATION):

@@ -21,7 +21,7 @@ def check_references(request, store) -> None:
     from floclab.engine.validation import models
 
     for m in request.models:
-        if m not in models.KIND and m != "floclab" and store.laws.get(m) is None:
+        if m not in models.KIND and m != "floclab" and not store.laws.exists(m):
             known = ", ".join(item["id"] for item in store.laws.list()) or "none"
             raise InputError([(("models",), f"no law with id {m!r}; known laws: {known}")])
 

@@ -133,6 +133,13 @@ class LawStore:
         with self._sessions.read() as s:
             return [law_dict(law) for law in s.scalars(select(Law).order_by(Law.created, Law.id))]
 
+    def exists(self, law_id: str) -> bool:
+        """Whether a law of this id is stored, without reading its body (floclab's
+        carries its surrogate's design: decoding it was most of a predict's CPU
+        with ``"law": "floclab"``, for a reference check)."""
+        with self._sessions.read() as s:
+            return s.scalar(select(Law.id).where(Law.id == law_id)) is not None
+
     def get(self, law_id: str) -> dict[str, Any] | None:
         """The law, or None when there is no such law."""
         with self._sessions.read() as s:

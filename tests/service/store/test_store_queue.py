@@ -478,3 +478,5 @@ def test_laws(store):
     assert [law["id"] for law in store.laws.list()] == [paper["id"], fitted["id"]]
     assert store.laws.get(fitted["id"])["source_job_id"] == job.id
     assert store.laws.get("nope") is None
+    assert store.laws.exists("paper") and store.laws.exists(fitted["id"])
+    assert not store.laws.exists("nope")
