@@ -6,7 +6,8 @@ did, so they measured themselves):
 
 * scenarios: ``predict`` executed synchronously (the paper's law, the
   Strom laboratory case, 101 times), ``predict-readme`` (the README's
-  example: three times), ``submit`` (a tiny simulate job queued with
+  example: three times), ``predict-floclab`` (the same with floclab's law:
+  its surrogate's prediction and uncertainty), ``submit`` (a tiny simulate job queued with
   ``Prefer: respond-async``), ``status`` (``GET /jobs/{id}``), ``list``
   (``GET /jobs?limit=10``), ``list-status`` (``?status=failed&limit=10``) and
   ``list-parent`` (``?parent=`` of a 1 500-run sweep, ``limit=10``);
@@ -39,10 +40,12 @@ give ``--url``, ``--server-pid`` (for the CPU figures) and
 submission committing one row with the service's durability, one indexed
 row read) on the same uvicorn settings, alternates the runs of all three
 and prints floclab's server CPU per request over the floor's (predict as in
-the README, submission, ``GET /jobs/{id}``: floclab's fresh server against the
-floor) and the job list's with the history over the fresh store's (the twin
+the README, with the paper's law and with floclab's, submission, ``GET
+/jobs/{id}``: floclab's fresh server against the floor; the floor's predict
+with floclab's law is the engine's own ``laws.predict``, so that ratio is what
+the service adds to the law) and the job list's with the history over the fresh store's (the twin
 against floclab's fresh server; default scenarios
-``predict-readme,status,list,submit``: the list before the submissions add
+``predict-readme,predict-floclab,status,list,submit``: the list before the submissions add
 jobs to the fresh store).
 ``--baseline-python PY`` starts a second server with another version's
 interpreter (e.g. a virtual environment of the previous release) and
@@ -94,6 +97,15 @@ PREDICT_README = {
     "n_f": 2.5,
     "t": [0, 600, 3600],
 }
+#: floclab's law inside its design (the paper's case at phi = 0.02, three times), so
+#: that its Gaussian-process surrogate answers, with its uncertainty: scenario
+#: ``predict-floclab`` (the laboratory's physical inputs lie outside the design)
+PREDICT_FLOCLAB = {
+    "dimensionless": {"St": 0.1, "Co": 5e-4, "D": 0.1, "phi": 0.02, "rho_s": 2.5},
+    "n_f": 2.5,
+    "t": [0, 100, 400],
+    "law": "floclab",
+}
 PROBE_SCENE = {"kind": "binary", "t_end": 0.05}
 #: runs of the sweep whose children ``list-parent`` pages through
 SWEEP_RUNS = 1500
@@ -106,10 +118,15 @@ INSTALL_HINT = (
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 DEFAULT_SCENARIOS = "predict,status,list,list-status,list-parent,submit"
 #: the list before the submission, which adds jobs to the fresh store
-FLOOR_SCENARIOS = "predict-readme,status,list,submit"
+FLOOR_SCENARIOS = "predict-readme,predict-floclab,status,list,submit"
 #: with --floor: floclab's scenario -> the floor's of the same shape (the list
 #: has none: it is compared with floclab's own fresh store)
-FLOOR_PAIRS = {"predict-readme": "predict-readme", "submit": "submit", "status": "status"}
+FLOOR_PAIRS = {
+    "predict-readme": "predict-readme",
+    "predict-floclab": "predict-floclab",
+    "submit": "submit",
+    "status": "status",
+}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -562,6 +579,13 @@ def _scenarios(job_id: str, sweep_id: str | None, token: str | None) -> dict[str
             "POST",
             "/processes/predict/execution",
             {"inputs": PREDICT_README},
+            auth,
+        ),
+        "predict-floclab": Scenario(
+            "predict-floclab",
+            "POST",
+            "/processes/predict/execution",
+            {"inputs": PREDICT_FLOCLAB},
             auth,
         ),
         "status": Scenario("status", "GET", f"/jobs/{job_id}"),

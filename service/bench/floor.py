@@ -8,7 +8,12 @@ log level) and divides floclab's server CPU per request by this app's.
 * ``POST /processes/predict/execution``: a pydantic body of the predict's
   shape (``{"inputs": {"physical": {G, D_p, c, rho_p}, "n_f", "t": [...]}}``),
   three numbers computed with numpy (a growth curve at the given times) and
-  sent back as JSON;
+  sent back as JSON; with ``"law": "floclab"`` in the inputs, the engine's
+  prediction with floclab's shipped law instead (``floclab.engine.laws.predict``:
+  its Gaussian-process surrogate and uncertainty, what floclab's predict
+  answers; floclab's predict-floclab scenario asks it inside the law's design,
+  dimensionless), returned as a dict for FastAPI to serialise: the same law's
+  work with nothing of the service around it;
 * ``POST /processes/simulate/execution``: a pydantic body (the scene as a
   dict), one row inserted and committed with the service's durability
   (SQLite in WAL mode, ``synchronous=FULL``, ``BEGIN IMMEDIATE``) on one
@@ -56,10 +61,20 @@ class Physical(BaseModel):
     rho_p: float
 
 
+class Dimensionless(BaseModel):
+    St: float
+    Co: float
+    D: float
+    phi: float
+    rho_s: float
+
+
 class PredictInputs(BaseModel):
-    physical: Physical
+    physical: Physical | None = None
+    dimensionless: Dimensionless | None = None
     n_f: float
     t: list[float]
+    law: str | None = None
 
 
 class PredictBody(BaseModel):
@@ -68,6 +83,15 @@ class PredictBody(BaseModel):
 
 class SubmitBody(BaseModel):
     inputs: dict[str, Any]
+
+
+def _law_prediction(inputs: PredictInputs) -> dict[str, Any]:
+    """The engine's prediction of a shipped law (``floclab``), no service around it."""
+    from floclab.engine import laws
+
+    if inputs.law != "floclab":
+        raise HTTPException(422, "the floor knows the law 'floclab' only")
+    return laws.predict(inputs.model_dump(exclude_none=True))
 
 
 def _connect(path: Path) -> sqlite3.Connection:
@@ -89,7 +113,11 @@ def create_app(data_dir: Path) -> FastAPI:
 
     @app.post("/processes/predict/execution")
     async def predict(body: PredictBody) -> dict[str, Any]:
+        if body.inputs.law is not None:
+            return _law_prediction(body.inputs)
         p = body.inputs.physical
+        if p is None:
+            raise HTTPException(422, "physical inputs, or a law")
         t = np.asarray(body.inputs.t)
         # a growth curve towards an equilibrium size: three numbers of numpy
         d_eq = p.D_p * (p.G * p.c / p.rho_p) ** -0.5 * 1e-2 * body.inputs.n_f

@@ -48,6 +48,24 @@ def test_the_floor_answers_the_shapes_of_floclabs_routes(tmp_path):
     assert json.loads(inputs) == bench_api.PROBE_SCENE  # committed, durable
 
 
+def test_the_floors_prediction_with_floclabs_law_is_floclabs(tmp_path):
+    """With ``"law": "floclab"`` the floor answers the engine's own prediction, the
+    one floclab's service answers (its surrogate, uncertainty and all): the ratio
+    of predict-floclab is what the service adds to the same law."""
+    from floclab.service.settings import Settings
+    from floclab.service.web.app import create_app
+
+    body = {"inputs": bench_api.PREDICT_FLOCLAB}
+    with TestClient(floor.create_app(tmp_path / "floor")) as http:
+        bare = http.post("/processes/predict/execution", json=body)
+    settings = Settings(data_dir=tmp_path / "floclab", workers=0)
+    with TestClient(create_app(settings)) as http:
+        served = http.post("/processes/predict/execution", json=body)
+    assert bare.status_code == served.status_code == 200
+    assert bare.json() == served.json()
+    assert bare.json()["answered_by"] == "surrogate" and "uncertainty" in bare.json()
+
+
 def test_floor_ratios_divide_floclabs_cpu_by_the_floors_and_the_history_by_the_fresh():
     rows = [
         {"scenario": "status", "server": "this", "clients": 1, "server_cpu_ms": 1.2},
@@ -91,7 +109,7 @@ def test_bench_api_floor_runs_the_three_servers_and_prints_the_ratios():
     assert set(by) == {
         *(
             (s, server)
-            for s in ("predict-readme", "status", "submit")
+            for s in ("predict-readme", "predict-floclab", "status", "submit")
             for server in ("this", "floor")
         ),
         ("list", "this"),
@@ -100,8 +118,8 @@ def test_bench_api_floor_runs_the_three_servers_and_prints_the_ratios():
     for row in rows:
         assert row["requests"] >= 50 and 0 < row["server_cpu_ms"] < 1000
     ratios = {r["scenario"]: r for r in figures["floor_ratios"]}
-    assert set(ratios) == {"predict-readme", "submit", "status", "list"}
-    for name in ("predict-readme", "submit", "status"):
+    assert set(ratios) == {"predict-readme", "predict-floclab", "submit", "status", "list"}
+    for name in ("predict-readme", "predict-floclab", "submit", "status"):
         r = ratios[name]
         assert r["against"] == "floor"
         mine, theirs = by[(name, "this")], by[(name, "floor")]
