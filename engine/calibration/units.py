@@ -248,16 +248,19 @@ def _to_dimensionless_floats(G, rho_f, mu, D_p, rho_p, A_H, c, W, g, c_to_phi) -
             return None
     if W is not None and not (math.isfinite(W) and W >= 0):
         return None
-    L = math.sqrt(mu / (rho_f * G))
-    U0 = G * L / 4.0
-    D = D_p / L
-    rho_s = rho_p / rho_f
-    St = U0 * rho_p * (D_p * D_p) / (18.0 * L * mu)
-    Co = A_H / (CO_FACTOR * D_p) / (rho_f * (U0 * U0) * (L * L))
-    if W is None:
-        W = (rho_p - rho_f) * g * (D_p * D_p) / (18.0 * mu) / U0
-        if W < 0:
-            return None
+    try:
+        L = math.sqrt(mu / (rho_f * G))
+        U0 = G * L / 4.0
+        D = D_p / L
+        rho_s = rho_p / rho_f
+        St = U0 * rho_p * (D_p * D_p) / (18.0 * L * mu)
+        Co = A_H / (CO_FACTOR * D_p) / (rho_f * (U0 * U0) * (L * L))
+        if W is None:
+            W = (rho_p - rho_f) * g * (D_p * D_p) / (18.0 * mu) / U0
+    except ZeroDivisionError:  # a denominator underflowed to 0: numpy's inf, its warning
+        return None
+    if W < 0:
+        return None
     phi = c / rho_p
     if phi >= 1:
         return None

@@ -191,6 +191,19 @@ def test_plain_floats_refuse_what_the_array_path_refuses_with_its_message(change
         units.to_dimensionless(**inputs)
 
 
+def test_a_denominator_that_underflows_takes_the_array_path():
+    """A tiny viscosity makes rho_f U0^2 L^2 underflow to 0: plain floats would raise
+    ZeroDivisionError (a 500 of predict, found by the lean path's generated requests);
+    the float path hands it to the array path, which gives Co = inf as it always did."""
+    inputs = {**TRAN, "G": 1.0, "mu": 2.766096138097406e-198, "c": 1.0}
+    assert units._to_dimensionless_floats(
+        **{**dict(W=None, g=units.GRAVITY, c_to_phi="volume"), **inputs}
+    ) is None  # fmt: skip
+    with np.errstate(divide="ignore"):
+        d = units.to_dimensionless(**inputs)
+    assert math.isinf(float(d["Co"])) and math.isfinite(float(d["St"]))
+
+
 def test_the_spacing_mapping_of_floats_takes_the_array_path():
     d = units.to_dimensionless(**TRAN, c_to_phi="spacing")
     assert units._to_dimensionless_floats(
