@@ -2,8 +2,8 @@
 
 docs/api.md "Sweep results". :func:`sweep_table` groups a sweep's children
 by their scene without the seed (a design point), and gives per point the
-ensemble mean and seed spread of N_f,min, b, t_char and the fit's asymptote
-N_f,asymptote (:func:`floclab.engine.analysis.observables.ensemble`
+ensemble mean and seed spread of N_f,min, b, t_char, the fit's asymptote
+N_f,asymptote and the equilibrium estimate N_f,eq (:func:`floclab.engine.analysis.observables.ensemble`
 statistics: mean, std with ddof 1, standard error, min, max, n), how many of
 its runs the fit flags as unsettled, how many reached their continuation cap
 unsettled (``capped``) and how many have a censored b. Children that failed or were dismissed are listed with their
@@ -25,7 +25,7 @@ from typing import Any
 from floclab.engine.campaign.design import UNSETTLED_THRESHOLD, record_of
 
 #: the observables of a point, in table order
-OBSERVABLES = ("n_f_min", "b", "t_char", "n_f_asymptote")
+OBSERVABLES = ("n_f_min", "b", "t_char", "n_f_asymptote", "n_f_eq")
 #: statistics of each observable in the CSV
 STATS = ("mean", "std", "sem", "min", "max", "n")
 
@@ -146,6 +146,9 @@ def sweep_table(store, parent_id: str) -> dict[str, Any]:
             "n_f_asymptote": _spread(
                 [s["n_f_asymptote"] for _, s in runs if s.get("n_f_asymptote") is not None]
             ),
+            # the equilibrium estimate (engine.analysis.observables: a capped run's last
+            # quarter); summaries of estimator 2 have none
+            "n_f_eq": _spread([s["n_f_eq"] for _, s in runs if s.get("n_f_eq") is not None]),
             "unsettled": sum(1 for _, s in runs if _unsettled(s)),
             "capped": sum(1 for _, s in runs if s.get("capped")),
             "b_censored": sum(1 for _, s in runs if (s.get("fit") or {}).get("b_censored")),

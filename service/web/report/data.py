@@ -131,6 +131,10 @@ def run_view(job: JobRecord) -> dict[str, Any]:
             ("N_f,min", _num(summary.get("n_f_min"))),
             ("N_f,min s.e.", _num(fit.get("n_f_min_se"))),
             ("N_f,asymptote (free fit)", _num(summary.get("n_f_asymptote"))),
+            (
+                f"N_f,eq (equilibrium estimate: {summary.get('eq_rule') or 'n/a'})",
+                _num(summary.get("n_f_eq")),
+            ),
             ("b", _num(summary.get("b"))),
             ("t_char", _num(summary.get("t_char"))),
             ("N_max = N / N_f,min", _num(summary.get("n_max"))),

@@ -18,7 +18,7 @@ from floclab.service.processes.base import JobContext
 from floclab.service.processes.simulate import execute
 from floclab.service.store import db
 from floclab.service.store.jobs import JobStore
-from floclab.service.store.sweeps import sweep_records
+from floclab.service.store.sweeps import sweep_records, sweep_table, table_csv
 
 BASE = {"N": 30, "D": 0.1, "St": 0.1, "t_end": 4.0}
 
@@ -51,10 +51,11 @@ def campaigns(tmp_path_factory):
     for t_max in (8.0, 6.0):
         store, job = _campaign(root / f"cap{t_max:g}", t_max)
         records = sweep_records(store, job)
+        table = sweep_table(store, job)
         store.close()
         like = root / f"cap{t_max:g}.csv"
         write_records_csv(like, records, header={"campaign_job": job, "request": "{}"})
-        out[t_max] = (root / f"cap{t_max:g}", like, records)
+        out[t_max] = (root / f"cap{t_max:g}", like, records, table)
     return out
 
 
@@ -63,7 +64,7 @@ def _without(recs, *keys):
 
 
 def test_the_records_from_the_trajectories_are_the_services_records(campaigns):
-    data, like, records = campaigns[8.0]
+    data, like, records, _ = campaigns[8.0]
     assert any(r["capped"] for r in records) and any(r["t_run"] > 6.0 for r in records)
     again, header = campaign_records(data, like, command="test")
     assert again == records  # every field, wall time and job id included
@@ -72,8 +73,8 @@ def test_the_records_from_the_trajectories_are_the_services_records(campaigns):
 
 
 def test_a_lower_cap_gives_the_records_of_the_campaign_run_with_it(campaigns, tmp_path):
-    data, like, _ = campaigns[8.0]
-    _, _, direct = campaigns[6.0]
+    data, like, _, _ = campaigns[8.0]
+    _, _, direct, _ = campaigns[6.0]
     capped, header = campaign_records(data, like, t_cap=6.0, command="test")
     assert _without(capped, "wall_s", "job_id") == _without(direct, "wall_s", "job_id")
     assert "t = 6" in header["records_from"]
@@ -83,8 +84,18 @@ def test_a_lower_cap_gives_the_records_of_the_campaign_run_with_it(campaigns, tm
 
 
 def test_a_csv_that_names_no_sweep_is_refused(tmp_path, campaigns):
-    data, _, _ = campaigns[8.0]
+    data, _, _, _ = campaigns[8.0]
     bare = tmp_path / "bare.csv"
     write_records_csv(bare, [], header={"command": "x"})
     with pytest.raises(SystemExit, match="campaign_job"):
         campaign_records(data, bare, command="test")
+
+
+def test_the_sweep_table_gives_each_points_equilibrium_estimate(campaigns):
+    _, _, records, table = campaigns[8.0]
+    by_id = {r["job_id"]: r for r in records}
+    for point in table["points"]:
+        eq = [by_id[i]["n_f_eq"] for i in point["job_ids"]]
+        assert point["n_f_eq"]["mean"] == pytest.approx(sum(eq) / len(eq))
+        assert point["n_f_eq"]["n"] == len(eq)
+    assert "n_f_eq_mean" in table_csv(table).splitlines()[0].split(",")
