@@ -7,7 +7,10 @@
 * no measured time in a comment or docstring (import_graph.timing_figures): the
   figures live in docs/ beside the command that measures them;
 * a module over :data:`LONG` lines says why at its top: its docstring has a
-  paragraph starting "Long module:".
+  paragraph starting "Long module:";
+* the tests mirror the rooms: every subpackage of engine/ and service/ (a folder
+  with an ``__init__.py``, at any depth) has its folder under tests/ holding at
+  least one test module (``tests/service/web/api`` for ``service/web/api``).
 
 :data:`KNOWN` lists what main holds against a rule today, each with whose room
 it is in; the test fails on anything new, and on an entry that has gone (so
@@ -149,3 +152,34 @@ def test_the_engine_speaks_no_http():
                 names = [node.module]
             found += [f"{path.relative_to(ROOT)}:{node.lineno} {n}" for n in names if n in clients]
     assert found == []
+
+
+def rooms_without_tests(root: Path) -> list[str]:
+    """The subpackages of engine/ and service/ whose mirror under tests/ holds no test module."""
+    missing = []
+    for package in ("engine", "service"):
+        for init in sorted((root / package).rglob("__init__.py")):
+            room = init.parent.relative_to(root)
+            if room == Path(package):
+                continue
+            if not any((root / "tests" / room).glob("test_*.py")):
+                missing.append(room.as_posix())
+    return missing
+
+
+def test_the_tests_mirror_the_rooms():
+    assert rooms_without_tests(ROOT) == [], "a room of the package without tests/<room>/test_*.py"
+
+
+def test_the_mirror_check_names_a_room_that_lost_its_tests(tmp_path):
+    """On a small tree: a nested room, a room with only a helper module, a room without a folder."""
+    for folder in ("engine", "engine/dem", "engine/plots", "service", "service/web/api"):
+        (tmp_path / folder).mkdir(parents=True, exist_ok=True)
+        (tmp_path / folder / "__init__.py").write_text("")
+    (tmp_path / "service/web/__init__.py").write_text("")
+    for test in ("engine/dem/test_runner.py", "service/web/test_app.py", "engine/plots/helpers.py"):
+        (tmp_path / "tests" / test).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / "tests" / test).write_text("")
+    assert rooms_without_tests(tmp_path) == ["engine/plots", "service/web/api"]
+    (tmp_path / "tests/engine/plots/test_figures.py").write_text("")
+    assert rooms_without_tests(tmp_path) == ["service/web/api"]

@@ -6,7 +6,7 @@ spans about a decade or less, and in a 4-inch panel "2 x 10^-4" and
 decades where two or more are in view, else 1, 2 and 5 of each decade,
 else (an axis within a factor of about 2.5) round plain numbers, so that
 every log axis carries at least two labels and no two overlap
-(tests/service/web/test_report_views.py checks both on the rendered figures).
+(tests/service/web/report/test_report_views.py checks both on the rendered figures).
 Only matplotlib is imported here: the report's figures use it without
 loading the analysis.
 """

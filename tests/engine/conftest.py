@@ -1,9 +1,14 @@
-"""Shared helpers: synthetic N_f(t) series and hand-built Result objects."""
+"""Shared helpers: synthetic N_f(t) series and hand-built Result objects.
+
+The ``summary`` fixture (a synthetic run and its summary) serves both the figures' tests
+(tests/engine/plots) and the analyze command's (tests/engine/cli).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from floclab.engine.analysis import observables
 from floclab.engine.dem.result import Result
 from floclab.engine.dem.scene import Scene
 
@@ -59,3 +64,13 @@ def helpers():
     return SimpleNamespace(
         synthetic_nf=synthetic_nf, labels_for=labels_for, make_result=make_result
     )
+
+
+@pytest.fixture
+def summary():
+    """A synthetic 100-particle run (N_f from 100 to 20, b = -0.1) and its summary."""
+    rng = np.random.default_rng(0)
+    t = np.arange(0.0, 200.0 + 1e-9, 0.5)
+    n_f = synthetic_nf(t, 100, 20, -0.1, 1.0, rng, 100)
+    res = make_result(n_f, t, Scene(N=100, D=0.1, St=0.5, Co=0.005), rng)
+    return res, observables.summarize(res)

@@ -62,7 +62,7 @@ def status_document(job: JobRecord) -> dict[str, Any]:
     ``Document`` serializer cost about four times as much (docs/service-internals.md,
     "Performance").
     The members are StatusInfo's, in its order, unset ones left out
-    (``tests/service/web/test_api.py`` checks that the two agree).
+    (``tests/service/web/api/test_api.py`` checks that the two agree).
     """
     doc = {
         "jobID": job.id,

@@ -8,7 +8,7 @@ cost about as much again (docs/service-internals.md, "Performance").
 ``__call__`` enters it before FastAPI's and Starlette's own layers, see
 :class:`floclab.service.web.app.FloclabApp`) answers two cases itself, with the functions the execution route calls
 (:mod:`.processes`), so its answers are the route's byte for byte;
-``tests/service/web/test_lean_execution.py`` compares the two on many generated
+``tests/service/web/api/test_lean_execution.py`` compares the two on many generated
 requests:
 
 * an **inline execution** (a process that declares ``inline``: predict;

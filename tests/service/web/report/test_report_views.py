@@ -1,6 +1,6 @@
 """What the report's pages show, without a server: figures a reader can read (no
 labels on top of each other, no legend over the data, panels of one column on
-one scale) and a run's scene as the engine ran it (tests/service/web/test_report.py
+one scale) and a run's scene as the engine ran it (tests/service/web/report/test_report.py
 opens the pages in a browser).
 
 The figures are built from plain data (no server): the sweep of the shipped
