@@ -9,7 +9,7 @@ own middleware and ours around it (``HeadAndOptions``, ``BodySizeLimit``,
 :class:`.lean_execution.LeanExecution`) answers the plain case itself with
 the route's own functions (:func:`.deps.find_job`'s lookup,
 :func:`.jobs.status_document`, :func:`.jobs.json_bytes`), so its answer is
-the route's byte for byte (``tests/service/web/test_lean_status.py``
+the route's byte for byte (``tests/service/web/api/test_lean_status.py``
 compares the two):
 
 * ``GET`` (not ``HEAD``: ``HeadAndOptions`` answers that) of
