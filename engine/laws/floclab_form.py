@@ -51,6 +51,10 @@ MIN_POINTS_FOR_SURROGATE = 30
 SIGMA_MIN = 1e-3
 #: design points needed on each side of a regime change to fit its hinge
 MIN_SIDE_POINTS = 10
+#: the surrogate's kernel (engine.laws.surrogate.kernel_of_distance): Matern 3/2 held out
+#: 3 points more of the campaign's runs within +-30 % than the RBF, and 3 more of |b|
+#: (docs/analysis.md "floclab's law: choices measured")
+SURROGATE_KERNEL = "matern32"
 
 
 def logs_of(inputs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -301,7 +305,6 @@ def fit_surrogate(
     logs = logs_of(pts.inputs)
     F = features(logs)
     cf_n = forms["n_max"].log_value(logs)
-    gp_n = fit_gp(F, pts.log_n_max - cf_n, hyper=(hyper or {}).get("n_max"), seed=seed)
     # seed-to-seed sd of one run about its point's mean (uncensored runs of points with >1 seed)
     dev = []
     for j in range(pts.N.shape[0]):
@@ -310,19 +313,37 @@ def fit_surrogate(
             dev.append(runs.log_n_max[m] - runs.log_n_max[m].mean())
             dev[-1] *= math.sqrt(m.sum() / (m.sum() - 1))
     run_sd = float(np.sqrt(np.mean(np.concatenate(dev) ** 2))) if dev else float(sigma)
+    # a point's mean of n seeds is known to run_sd^2 / n: the process's known noise
+    gp_n = fit_gp(
+        F,
+        pts.log_n_max - cf_n,
+        hyper=(hyper or {}).get("n_max"),
+        seed=seed,
+        kernel=SURROGATE_KERNEL,
+        point_var=run_sd**2 / pts.n_runs,
+    )
     has_b = np.isfinite(pts.log_b)
     gp_b, run_sd_b = None, None
     if forms["b"] is not None and has_b.sum() >= 10:
         lb = {k: v[has_b] for k, v in logs.items()}
         cf_b = forms["b"].log_value(lb)
-        gp_b = fit_gp(F[has_b], pts.log_b[has_b] - cf_b, hyper=(hyper or {}).get("b"), seed=seed)
         devb = []
+        n_b = np.zeros(pts.N.shape[0], dtype=int)
         for jb in np.flatnonzero(has_b):
             m = (runs.point == jb) & runs.b_ok
+            n_b[jb] = int(m.sum())
             if m.sum() > 1:
                 lb_j = np.log(-runs.b[m])
                 devb.append((lb_j - lb_j.mean()) * math.sqrt(m.sum() / (m.sum() - 1)))
         run_sd_b = float(np.sqrt(np.mean(np.concatenate(devb) ** 2))) if devb else None
+        gp_b = fit_gp(
+            F[has_b],
+            pts.log_b[has_b] - cf_b,
+            hyper=(hyper or {}).get("b"),
+            seed=seed,
+            kernel=SURROGATE_KERNEL,
+            point_var=None if run_sd_b is None else run_sd_b**2 / n_b[has_b],
+        )
     span = {k: [float(v.min()), float(v.max())] for k, v in pts.inputs.items()}
     d_nn = _nn_median(gp_n)
     return Surrogate(
@@ -360,6 +381,7 @@ def hyperparameters(law: FittedLaw) -> dict | None:
                 "amplitude": gp.amplitude,
                 "length_scales": list(gp.length_scales),
                 "noise": gp.noise,
+                "kernel": gp.kernel,
             }
     return out
 

@@ -240,16 +240,18 @@ def physical_slopes(request: PredictRequest, law: FittedLaw, a1: float) -> dict:
     p = request.physical
     assert p is not None
     base = {k: getattr(p, k) for k in ("G", "rho_f", "mu", "D_p", "rho_p", "A_H", "c", "W", "g")}
-    out = {}
+    moved_logs = []  # G up, G down, c up, c down: one evaluation of the law for the four
     for var in ("G", "c"):
-        logs_at = []
         for sign in (1.0, -1.0):
             moved = {**base, var: base[var] * math.exp(sign * _SLOPE_STEP)}
             dim = units.to_dimensionless(**moved, c_to_phi=request.c_to_phi)
-            logs_at.append(log_inputs(*(dim[k] for k in ("St", "Co", "D", "phi", "rho_s", "W"))))
-        n_hi = float(n_max_logs(logs_at[0], None, a1, law))
-        n_lo = float(n_max_logs(logs_at[1], None, a1, law))
-        value = (math.log(n_hi) - math.log(n_lo)) / (2 * _SLOPE_STEP) / request.n_f
+            moved_logs.append(log_inputs(*(dim[k] for k in ("St", "Co", "D", "phi", "rho_s", "W"))))
+    batch = {k: np.array([float(lg[k]) for lg in moved_logs]) for k in moved_logs[0]}
+    ln_n = np.log(np.asarray(n_max_logs(batch, None, a1, law), dtype=float))
+    out = {}
+    for i, var in enumerate(("G", "c")):
+        logs_at = moved_logs[2 * i : 2 * i + 2]
+        value = float(ln_n[2 * i] - ln_n[2 * i + 1]) / (2 * _SLOPE_STEP) / request.n_f
         ci = law.n_max.exponents_ci
         interval = None
         if ci:
@@ -278,7 +280,8 @@ def _uncertainty(law: FittedLaw, logs, cap, a1, a2, D_p, n_f, *, physical: bool)
     from floclab.engine.laws.evaluation import INPUTS
     from floclab.engine.laws.surrogate import Z95
 
-    # the query and a +-h step in each ln-input, in one evaluation
+    # the query (row 0, with its interval) and a +-h step in each ln-input (values only),
+    # in one evaluation
     h = 1e-3
     base = {k: float(np.asarray(v)) for k, v in logs.items()}
     pts = [base]
@@ -286,14 +289,14 @@ def _uncertainty(law: FittedLaw, logs, cap, a1, a2, D_p, n_f, *, physical: bool)
         pts.append({**base, k: base[k] + h})
         pts.append({**base, k: base[k] - h} if k != "W1" or base[k] >= h else dict(base))
     batch = {k: np.array([p[k] for p in pts]) for k in INPUTS}
-    pn = sur.n_max_prediction(batch)  # row 0 is the query
-    lv = np.asarray(pn.log_value)
     query = {k: np.array([v]) for k, v in base.items()}
+    pn = sur.n_max_prediction(batch, var_rows=1)
+    lv = np.asarray(pn.log_value)[1:]
     pb = sur.b_prediction(query) if sur.b is not None else None
     local = {}
     for j, k in enumerate(INPUTS):
         step = 2 * h if (k != "W1" or base[k] >= h) else h
-        local[k] = float((lv[1 + 2 * j] - lv[2 + 2 * j]) / step)
+        local[k] = float((lv[2 * j] - lv[2 * j + 1]) / step)
     inside = bool(np.asarray(pn.in_range)[0])
     ln_a1 = math.log(a1)
 

@@ -3,9 +3,10 @@
 docs/analysis.md "floclab's law". Inside the campaign's design the closed
 form (engine.laws.floclab_form: a power law with its regimes) leaves a
 residual that no product form captures; a Gaussian process (anisotropic
-squared-exponential kernel plus white noise, hyperparameters by maximum
-likelihood with scikit-learn at fit time) over the design points models that
-residual of ln N_max (and of ln|b|). A prediction is
+Matern 3/2 kernel, or the squared-exponential of laws fitted before it, plus
+white noise; hyperparameters by maximum likelihood with scikit-learn at fit
+time) over the design points models that residual of ln N_max (and of
+ln|b|). A prediction is
 
 * inside the design's range: closed form + the process's mean, with the
   process's predictive variance (of the ensemble mean, and of one run with
@@ -27,7 +28,8 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, Literal
 
 import numpy as np
 from floclab.engine.laws.power_law import PowerLaw
@@ -38,21 +40,56 @@ from scipy import linalg
 ST_TRAP = 0.25
 #: above W = 1/pi settling beats the cell's largest upward velocity: nothing stays in a cell
 W_RETAIN = 1.0 / math.pi
-#: the surrogate's features of the law's inputs, in order
-FEATURES = ("ln St", "ln Co", "ln D", "ln phi", "ln rho_s", "(W - 1/pi)+", "sqrt((1 - pi W)+)")
+#: the surrogate's features of the law's inputs, in order: ln inputs, then the regimes of W
+#: (how far above 1/pi; how far below it, linear: held out, the linear (1 - pi W)+ put 7
+#: points more of the W < 1/pi runs within +-30 % than its square root, which laws fitted
+#: before 2026-12-22 14:10 use and which :func:`features` still evaluates)
+FEATURES = ("ln St", "ln Co", "ln D", "ln phi", "ln rho_s", "(W - 1/pi)+", "(1 - pi W)+")
 #: the raw inputs whose range bounds the design
 RANGE_KEYS = ("St", "Co", "D", "phi", "rho_s", "W")
 #: two-sided 95 % normal quantile
 Z95 = 1.959963984540054
+#: an ln-input this close to the range's bound is inside (rounding at a bound)
+_RANGE_TOL = 1e-9
+
+#: each feature of the (n, 6) matrix X of ln-inputs (engine.laws.INPUTS order) and W
+_FEATURE_OF = {
+    "ln St": lambda X, w: X[:, 0],
+    "ln Co": lambda X, w: X[:, 1],
+    "ln D": lambda X, w: X[:, 2],
+    "ln phi": lambda X, w: X[:, 3],
+    "ln rho_s": lambda X, w: X[:, 4],
+    "(W - 1/pi)+": lambda X, w: np.maximum(w - W_RETAIN, 0.0),
+    "(1 - pi W)+": lambda X, w: np.maximum(1.0 - math.pi * w, 0.0),
+    "sqrt((1 - pi W)+)": lambda X, w: np.sqrt(np.maximum(1.0 - math.pi * w, 0.0)),
+}
 
 
-def features(logs: dict[str, np.ndarray]) -> np.ndarray:
-    """(n, 7) features of ln-inputs (keys of engine.laws.INPUTS; W1 = ln(1 + W))."""
-    w = np.expm1(np.asarray(logs["W1"], dtype=float))
-    cols = [logs["St"], logs["Co"], logs["D"], logs["phi"], logs["rho_s"]]
-    cols = [np.asarray(c, dtype=float) for c in cols]
-    cols += [np.maximum(w - W_RETAIN, 0.0), np.sqrt(np.maximum(1.0 - math.pi * w, 0.0))]
-    return np.column_stack(np.broadcast_arrays(*cols))
+def log_matrix(logs: dict[str, np.ndarray]) -> np.ndarray:
+    """(n, 6) ln-inputs (engine.laws.INPUTS order, inputs broadcast and flattened)."""
+    from floclab.engine.laws.power_law import INPUTS
+
+    cols = [np.asarray(logs[k], dtype=float) for k in INPUTS]
+    if any(c.shape != cols[0].shape for c in cols):
+        cols = np.broadcast_arrays(*cols)
+    X = np.empty((cols[0].size, len(cols)))
+    for j, c in enumerate(cols):
+        X[:, j] = c.ravel()
+    return X
+
+
+def matrix_features(X: np.ndarray, names: Sequence[str] = FEATURES) -> np.ndarray:
+    """(n, len(names)) features of the ln-input matrix X (:func:`log_matrix`)."""
+    w = np.expm1(X[:, 5])
+    try:
+        return np.stack([_FEATURE_OF[name](X, w) for name in names], axis=1)
+    except KeyError as err:
+        raise ValueError(f"unknown surrogate feature {err.args[0]!r}") from None
+
+
+def features(logs: dict[str, np.ndarray], names: Sequence[str] = FEATURES) -> np.ndarray:
+    """(n, len(names)) features of ln-inputs (keys of engine.laws.INPUTS; W1 = ln(1 + W))."""
+    return matrix_features(log_matrix(logs), names)
 
 
 def raw_inputs(logs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -66,27 +103,33 @@ def raw_inputs(logs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     }
 
 
-def clip_logs(logs: dict[str, np.ndarray], span: dict[str, list[float]]) -> dict[str, np.ndarray]:
-    """ln-inputs with each input clipped into the design's range (the nearest in-range point)."""
-    out = {}
-    for key in ("St", "Co", "D", "phi", "rho_s"):
-        lo, hi = span[key]
-        out[key] = np.clip(np.asarray(logs[key], dtype=float), math.log(lo), math.log(hi))
-    lo, hi = span["W"]
-    out["W1"] = np.clip(np.asarray(logs["W1"], dtype=float), math.log1p(lo), math.log1p(hi))
-    return out
+def kernel_of_distance(kind: str, amplitude: float, d2: np.ndarray) -> np.ndarray:
+    """k of the squared scaled distance r^2 = |(a - b) / length_scales|^2.
+
+    "rbf": amplitude exp(-r^2 / 2); "matern32": amplitude (1 + sqrt(3) r) exp(-sqrt(3) r)
+    (scikit-learn's RBF and Matern(nu=1.5)). Matern 3/2 is the rougher prior (its samples
+    are once differentiable, the RBF's infinitely): on the campaign it held out more runs
+    within +-30 % (floclab_form.SURROGATE_KERNEL).
+    """
+    if kind == "rbf":
+        return amplitude * np.exp(-0.5 * d2)
+    if kind == "matern32":
+        r = math.sqrt(3.0) * np.sqrt(np.maximum(d2, 0.0))
+        return amplitude * (1.0 + r) * np.exp(-r)
+    raise ValueError(f"unknown kernel {kind!r} (rbf, matern32)")
 
 
 class GaussianProcess(BaseModel):
     """A fitted GP on standardised features: y = y_mean + y_std * f, f ~ GP(0, k) + noise.
 
-    k(a, b) = amplitude exp(-|(a - b) / length_scales|^2 / 2); the white
-    noise (variance ``noise``, in f units) is the seed-to-seed scatter of a
-    design point's mean left after the kernel.
+    k(a, b) = kernel_of_distance(kernel, amplitude, |(a - b) / length_scales|^2);
+    the white noise (variance ``noise``, in f units) is the seed-to-seed
+    scatter of a design point's mean left after the kernel.
     """
 
     model_config = ConfigDict(extra="forbid")
 
+    kernel: Literal["rbf", "matern32"] = "rbf"
     center: list[float]
     scale: list[float]
     train_x: list[list[float]] = Field(description="standardised features of the design points")
@@ -96,6 +139,11 @@ class GaussianProcess(BaseModel):
     amplitude: float = Field(gt=0)
     length_scales: list[float]
     noise: float = Field(ge=0)
+    point_noise: list[float] | None = Field(
+        None,
+        description="known variance of each training target (f units): the seed scatter of "
+        "a design point's mean, pooled run variance / its runs; ``noise`` is what is left",
+    )
     log_marginal_likelihood: float | None = None
     _cache: Any = PrivateAttr(None)
 
@@ -104,60 +152,77 @@ class GaussianProcess(BaseModel):
             Z = np.asarray(self.train_x, dtype=float)
             ls = np.asarray(self.length_scales, dtype=float)
             K = self._kernel(Z, Z, ls) + (self.noise + 1e-10) * np.eye(Z.shape[0])
+            if self.point_noise is not None:
+                K[np.diag_indices_from(K)] += np.asarray(self.point_noise, dtype=float)
             L = linalg.cholesky(K, lower=True)
             f = (np.asarray(self.train_y) - self.y_mean) / self.y_std
             alpha = linalg.cho_solve((L, True), f)
             # L^-1 once: a prediction's variance is then one matrix-vector product
             L_inv = linalg.solve_triangular(L, np.eye(L.shape[0]), lower=True)
-            self._cache = (Z / ls, L_inv, alpha, ls)
-        return self._cache
+            # the query's standardisation and scaling folded into one shift and one scale,
+            # and the training rows' squared norms: a prediction's distances are then one
+            # matrix product
+            shift = np.asarray(self.center, dtype=float)
+            div = np.asarray(self.scale, dtype=float) * ls
+            Zs = Z / ls
+            self._cache = (Zs, L_inv, alpha, ls, shift, div, (Zs * Zs).sum(1))
+        return self._cache[:4]
+
+    def _scaled(self, F: np.ndarray) -> np.ndarray:
+        """Squared scaled distances of raw features F (n, d) to every training row."""
+        Zs = self._factor()[0]
+        _, _, _, _, shift, div, z2 = self._cache
+        Q = (np.atleast_2d(F) - shift) / div
+        d2 = (Q * Q).sum(1)[:, None] + z2[None, :] - 2.0 * Q @ Zs.T
+        return np.maximum(d2, 0.0)
 
     def _kernel(self, A, B, ls):
         d = ((A[:, None, :] - B[None, :, :]) / ls) ** 2
-        return self.amplitude * np.exp(-0.5 * d.sum(-1))
+        return kernel_of_distance(self.kernel, self.amplitude, d.sum(-1))
 
-    def standardise(self, F: np.ndarray) -> np.ndarray:
-        return (F - np.asarray(self.center)) / np.asarray(self.scale)
-
-    def predict(self, F: np.ndarray, *, var: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    def predict(
+        self, F: np.ndarray, *, var: bool = True, var_rows: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """Mean and variance (of the latent mean, y units; None unless ``var``) at raw
-        features F (n, d)."""
-        Zs, L_inv, alpha, ls = self._factor()
-        Q = self.standardise(np.atleast_2d(F)) / ls
-        d2 = (Q * Q).sum(1)[:, None] + (Zs * Zs).sum(1)[None, :] - 2.0 * Q @ Zs.T
-        Ks = self.amplitude * np.exp(-0.5 * np.maximum(d2, 0.0))
+        features F (n, d); the variance of the first ``var_rows`` rows only when given."""
+        _, L_inv, alpha, _ = self._factor()
+        d2 = self._scaled(F)
+        Ks = kernel_of_distance(self.kernel, self.amplitude, d2)
         mean = self.y_mean + self.y_std * (Ks @ alpha)
         if not var:
             return mean, None
-        v = L_inv @ Ks.T
+        v = L_inv @ (Ks if var_rows is None else Ks[:var_rows]).T
         variance = np.maximum(self.amplitude - (v * v).sum(0), 0.0) * self.y_std**2
         return mean, variance
 
-    @property
-    def run_noise_var(self) -> float:
-        """Variance of one design point's mean about the process (y units)."""
-        return self.noise * self.y_std**2
-
     def nearest_distance(self, F: np.ndarray) -> np.ndarray:
         """Distance to the nearest design point in length-scale units."""
-        Zs, _, _, ls = self._factor()
-        Q = self.standardise(np.atleast_2d(F)) / ls
-        d2 = (Q * Q).sum(1)[:, None] + (Zs * Zs).sum(1)[None, :] - 2.0 * Q @ Zs.T
-        return np.sqrt(np.maximum(d2.min(1), 0.0))
+        d2 = self._scaled(F)
+        return np.sqrt(d2.min(1))
 
 
 def fit_gp(
-    F: np.ndarray, y: np.ndarray, *, hyper: dict | None = None, seed: int = 0
+    F: np.ndarray,
+    y: np.ndarray,
+    *,
+    hyper: dict | None = None,
+    seed: int = 0,
+    kernel: str = "rbf",
+    point_var: np.ndarray | None = None,
 ) -> GaussianProcess:
     """Fit a GP to features F (n, d) and targets y (n,) (scikit-learn, at fit time only).
 
     ``hyper`` ({amplitude, length_scales, noise}) holds the hyperparameters
     instead of maximising the marginal likelihood (fast refits in
     cross-validation); they are in the units of the standardised problem.
+    ``point_var`` (n,): the known variance of each target (y units), added to
+    the kernel's diagonal; the fitted white noise is then what is left. (Without
+    it the Matern kernel's likelihood drives the white noise to its bound on the
+    campaign, and the process interpolates the seeds' noise.)
     """
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
-    from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+    from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
     from sklearn.gaussian_process.kernels import ConstantKernel as Const
 
     F = np.asarray(F, dtype=float)
@@ -169,14 +234,28 @@ def fit_gp(
     scale = np.where(scale > 1e-12, scale, 1.0)
     Z = (F - center) / scale
     d = F.shape[1]
+    y_std = float(y.std()) if y.std() > 1e-12 else 1.0
+    known = None if point_var is None else np.asarray(point_var, dtype=float) / y_std**2
     if hyper is None:
-        kernel = Const(1.0, (1e-3, 1e2)) * RBF(np.ones(d), (1e-2, 1e2)) + WhiteKernel(
-            0.1, (1e-4, 1.0)
+        shape = (
+            RBF(np.ones(d), (1e-2, 1e2))
+            if kernel == "rbf"
+            else Matern(np.ones(d), (1e-2, 1e2), nu=1.5)
+            if kernel == "matern32"
+            else None
         )
+        if shape is None:
+            raise ValueError(f"unknown kernel {kernel!r} (rbf, matern32)")
+        k_all = Const(1.0, (1e-3, 1e2)) * shape + WhiteKernel(0.1, (1e-4, 1.0))
         with warnings.catch_warnings():
             # a length scale at its upper bound only says that feature hardly matters
             warnings.simplefilter("ignore", ConvergenceWarning)
-            gp = GaussianProcessRegressor(kernel, normalize_y=True, random_state=seed).fit(Z, y)
+            gp = GaussianProcessRegressor(
+                k_all,
+                alpha=1e-10 if known is None else known + 1e-10,
+                normalize_y=True,
+                random_state=seed,
+            ).fit(Z, y)
         k = gp.kernel_
         amp = float(k.k1.k1.constant_value)
         ls = [float(v) for v in np.atleast_1d(k.k1.k2.length_scale)]
@@ -184,9 +263,10 @@ def fit_gp(
         lml = float(gp.log_marginal_likelihood_value_)
     else:
         amp, ls, noise = float(hyper["amplitude"]), list(hyper["length_scales"]), hyper["noise"]
+        kernel = hyper.get("kernel", kernel)
         lml = None
-    y_std = float(y.std()) if y.std() > 1e-12 else 1.0
     return GaussianProcess(
+        kernel=kernel,
         center=[float(v) for v in center],
         scale=[float(v) for v in scale],
         train_x=[[float(v) for v in row] for row in Z],
@@ -196,6 +276,7 @@ def fit_gp(
         amplitude=amp,
         length_scales=ls,
         noise=float(noise),
+        point_noise=None if known is None else [float(v) for v in known],
         log_marginal_likelihood=lml,
     )
 
@@ -206,7 +287,7 @@ class Prediction(BaseModel):
     log_value: Any
     sd_mean: Any  # of the ensemble mean
     sd_run: Any  # of one run (seed noise added)
-    in_range: Any  # bool per point
+    in_range: Any  # bool per point (None when evaluated without its variance)
 
 
 class Surrogate(BaseModel):
@@ -234,51 +315,78 @@ class Surrogate(BaseModel):
         description="median distance of a design point to its nearest neighbour (length-scale units)"
     )
     n_points: int
+    _arrays: dict = PrivateAttr(default_factory=dict)
     rule: str = (
         "inside the design's range: closed form + Gaussian-process residual; outside: the "
         "closed form + the residual at the nearest in-range point (each input clipped into "
         "its range), i.e. the closed form's exponents of the edge's regime from the edge on"
     )
 
+    def _log_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The range's bounds as ln-inputs (INPUTS order), computed once."""
+        if "bounds" not in self._arrays:
+            lo = [math.log(self.range[k][0]) for k in RANGE_KEYS[:5]]
+            hi = [math.log(self.range[k][1]) for k in RANGE_KEYS[:5]]
+            lo.append(math.log1p(self.range["W"][0]))
+            hi.append(math.log1p(self.range["W"][1]))
+            self._arrays["bounds"] = (np.array(lo), np.array(hi))
+        return self._arrays["bounds"]
+
     def in_range(self, logs: dict[str, np.ndarray]) -> np.ndarray:
-        raw = raw_inputs(logs)
-        ok = np.ones(np.shape(raw["St"]), dtype=bool)
-        for key in RANGE_KEYS:
-            lo, hi = self.range[key]
-            tol = 1e-9 * max(abs(lo), abs(hi), 1.0)
-            ok = ok & (raw[key] >= lo - tol) & (raw[key] <= hi + tol)
-        return np.atleast_1d(ok)
+        X = log_matrix(logs)
+        lo, hi = self._log_bounds()
+        return np.all(np.abs(X - np.clip(X, lo, hi)) <= _RANGE_TOL, axis=1)
 
     def _quantity(
-        self, logs, form: PowerLaw, gp: GaussianProcess, boot, run_sd, var: bool = True
+        self,
+        logs,
+        form: PowerLaw,
+        gp: GaussianProcess,
+        boot: str,
+        run_sd,
+        var: bool = True,
+        var_rows: int | None = None,
     ) -> Prediction:
-        edge = clip_logs(logs, self.range)
-        F_edge = features(edge)
-        resid, variance = gp.predict(F_edge, var=var)
-        base = np.atleast_1d(form.log_value(logs)).astype(float)
-        base = np.broadcast_to(base, resid.shape)
+        X = log_matrix(logs)
+        lo, hi = self._log_bounds()
+        E = np.clip(X, lo, hi)  # the nearest in-range point (the extrapolation rule)
+        resid, variance = gp.predict(matrix_features(E, self.features), var=var, var_rows=var_rows)
+        base = np.ravel(np.broadcast_to(form.log_value(logs), np.shape(logs["St"])))
         log_value = base + resid
-        inside = self.in_range(logs)
-        if variance is None:
-            return Prediction(log_value=log_value, sd_mean=None, sd_run=None, in_range=inside)
+        if variance is None:  # a value only (the law's evaluation): no interval, no range test
+            return Prediction(log_value=log_value, sd_mean=None, sd_run=None, in_range=None)
+        inside = np.all(np.abs(X - E) <= _RANGE_TOL, axis=1)
+        rows = slice(None) if var_rows is None else slice(0, var_rows)
         var_total = variance.copy()
-        if boot and not inside.all():
-            B = np.asarray(boot, dtype=float)
-            delta = _boot_log(B, logs) - _boot_log(B, edge)  # (n_boot, n)
-            var_total = var_total + np.where(inside, 0.0, delta.var(0))
+        if getattr(self, boot) and not inside[rows].all():
+            # the bootstrap of the closed form's change from the edge: B @ (cols(X) - cols(E))
+            delta = self._boot(boot) @ (_boot_columns(X[rows]) - _boot_columns(E[rows])).T
+            var_total = var_total + np.where(inside[rows], 0.0, delta.var(0))
         sd_mean = np.sqrt(var_total)
         sd_run = np.sqrt(var_total + run_sd**2)
         return Prediction(log_value=log_value, sd_mean=sd_mean, sd_run=sd_run, in_range=inside)
 
-    def n_max_prediction(self, logs, *, var: bool = True) -> Prediction:
+    def _boot(self, name: str) -> np.ndarray:
+        """The bootstrap coefficients ``name`` as an array, converted once per process."""
+        if name not in self._arrays:
+            self._arrays[name] = np.asarray(getattr(self, name), dtype=float)
+        return self._arrays[name]
+
+    def n_max_prediction(
+        self, logs, *, var: bool = True, var_rows: int | None = None
+    ) -> Prediction:
+        """ln N_max at the points of ``logs`` (flattened), with the standard deviations
+        of the first ``var_rows`` points (all when None) unless not ``var``."""
         return self._quantity(
-            logs, self.n_max_form, self.n_max, self.n_max_boot, self.run_sd_n_max, var
+            logs, self.n_max_form, self.n_max, "n_max_boot", self.run_sd_n_max, var, var_rows
         )
 
-    def b_prediction(self, logs, *, var: bool = True) -> Prediction:
+    def b_prediction(self, logs, *, var: bool = True, var_rows: int | None = None) -> Prediction:
         if self.b is None or self.b_form is None:
             raise ValueError("this surrogate has no b model")
-        return self._quantity(logs, self.b_form, self.b, self.b_boot, self.run_sd_b or 0.0, var)
+        return self._quantity(
+            logs, self.b_form, self.b, "b_boot", self.run_sd_b or 0.0, var, var_rows
+        )
 
     def log_n_max(self, logs) -> np.ndarray:
         """ln N_max (unbounded) at ln-inputs ``logs``, shaped like them."""
@@ -290,7 +398,7 @@ class Surrogate(BaseModel):
 
     def distance(self, logs) -> dict[str, Any]:
         """How far each query lies from the design (scalars for one point)."""
-        F = features(logs)
+        F = features(logs, self.features)
         d = self.n_max.nearest_distance(F)
         raw = raw_inputs(logs)
         outside: dict[str, Any] = {}
@@ -305,20 +413,17 @@ class Surrogate(BaseModel):
         return {"nearest": d, "outside": outside}
 
 
-def _boot_log(B: np.ndarray, logs: dict[str, np.ndarray]) -> np.ndarray:
-    """ln value of each bootstrap closed form (rows of B) at the points of ``logs``."""
-    from floclab.engine.laws.power_law import INPUTS
-
-    cols = list(np.broadcast_arrays(*(np.atleast_1d(np.asarray(logs[k], float)) for k in INPUTS)))
-    X = np.column_stack(
-        [np.ones_like(cols[0])]
-        + list(cols)
-        + [
-            np.maximum(cols[0] - math.log(ST_TRAP), 0.0),
-            np.maximum(cols[5] - math.log1p(W_RETAIN), 0.0),
+def _boot_columns(X: np.ndarray) -> np.ndarray:
+    """The closed form's columns (1, ln-inputs, hinges) at the rows of the ln-input matrix
+    X: a bootstrap row B's ln value there is B @ columns.T."""
+    return np.column_stack(
+        [
+            np.ones(X.shape[0]),
+            X,
+            np.maximum(X[:, 0] - math.log(ST_TRAP), 0.0),
+            np.maximum(X[:, 5] - math.log1p(W_RETAIN), 0.0),
         ]
     )
-    return B @ X.T
 
 
 def _shape_like(values: np.ndarray, logs) -> np.ndarray:

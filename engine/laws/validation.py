@@ -17,7 +17,7 @@ training as for the shipped law), the in-sample ones, the seed-to-seed
 ceiling (each run against the mean N_f,min of its point's other seeds), |b|
 within +-30 %, the one-at-a-time runs (in sample, each sweep point held out
 in turn, and with no one-at-a-time run in training), the paper case, the
-local exponents there beside the one-at-a-time ones, and the
+local exponents there beside the one-at-a-time ones (engine.laws.sweeps), and the
 leave-region-out tests (trained without St >= 1, without W <= 0.3, without
 phi > 0.03, each predicting what was left out).
 """
@@ -33,6 +33,12 @@ from floclab.engine.laws.equilibrium import RunEstimates, run_estimates
 from floclab.engine.laws.evaluation import INPUTS, FittedLaw
 from floclab.engine.laws.floclab_form import fit_floclab_law, hyperparameters, logs_of
 from floclab.engine.laws.refit import DEVIATION_BAND
+from floclab.engine.laws.sweeps import (
+    PAPER_CASE,
+    local_exponents,
+    sweep_differences,
+    sweep_exponents,
+)
 
 #: the issue's targets (share within +-30 %)
 TARGET_OVERALL = 0.85
@@ -41,8 +47,6 @@ TARGET_OAT = 0.90
 TARGET_PAPER_CASE = 0.15
 TARGET_B = 0.75
 
-#: the paper case (Zhao et al. 2020 §3; phi of N = 50, D = 0.1 in a 2 x 2 box)
-PAPER_CASE = {"St": 0.1, "Co": 5e-4, "D": 0.1, "phi": math.pi * 50 * 0.01 / 24, "rho_s": 1.0}
 
 REGIONS: dict[str, Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray]] = {
     "all": lambda x, N: np.ones(N.shape, dtype=bool),
@@ -187,83 +191,6 @@ def _paper_case_mask(runs: RunEstimates) -> np.ndarray:
     return m
 
 
-def local_exponents(law: FittedLaw, point: dict[str, float], h: float = 1e-3) -> dict[str, float]:
-    """d ln N_max / d ln x_k of the law (unbounded) at a point; W as ln(1 + W), one-sided."""
-    logs = {
-        k: float(v[0]) for k, v in logs_of({k: np.array([v]) for k, v in point.items()}).items()
-    }
-    out = {}
-    for k in INPUTS:
-        up = {**logs, k: logs[k] + h}
-        down = {**logs, k: logs[k] - h} if not (k == "W1" and logs[k] - h < 0) else logs
-        step = h if down is logs else 2 * h
-        vals = []
-        for pt in (up, down):
-            arr = {q: np.array([v]) for q, v in pt.items()}
-            lv = (
-                law.surrogate.log_n_max(arr)
-                if law.surrogate is not None
-                else law.n_max.log_value(arr)
-            )
-            vals.append(float(np.asarray(lv).ravel()[0]))
-        out[k] = (vals[0] - vals[1]) / step
-    return out
-
-
-def sweep_exponents(law: FittedLaw, oat_records: Sequence[dict]) -> dict[str, float | None]:
-    """The law's slope along each one-at-a-time sweep, by the sweeps' own estimator.
-
-    For each input, the law's ln N_max (unbounded) at the sweep's values with
-    the others at the paper case (phi and D each varied with the other held,
-    as the sweeps' D exponent is corrected to fixed phi), regressed on ln x
-    (ln(1 + W)) over the values whose runs the sweeps' estimator keeps
-    (engine.campaign.design.oat_exponents: OAT_CAP_FLOCS < N_f,min < N).
-    The like-for-like comparison: the sweeps' exponents are secants across
-    the whole range (the W sweep has one value below 1/pi), not derivatives.
-    """
-    from floclab.engine.campaign.design import OAT_CAP_FLOCS
-
-    runs = run_estimates(oat_records, correct=False)
-    x = runs.inputs
-    base = {**PAPER_CASE, "W": 0.0}
-    held = {k: np.isclose(x[k], base[k], rtol=1e-6, atol=1e-12) for k in base}
-    out: dict[str, float | None] = {}
-    for name, col in (
-        ("St", "St"),
-        ("Co", "Co"),
-        ("D", "D"),
-        ("phi", "phi"),
-        ("rho_s", "rho_s"),
-        ("W1", "W"),
-    ):
-        others = np.ones(runs.N.shape, dtype=bool)
-        for k in base:
-            if k == col or (col == "D" and k == "phi") or (col == "phi" and k == "D"):
-                continue
-            others &= held[k]
-        if col == "D":
-            others &= runs.N == 50
-        ok = others & (runs.n_f_window > OAT_CAP_FLOCS) & (runs.n_f_window < runs.N)
-        values = np.unique(x[col][ok])
-        if values.size < 2:
-            out[name] = None
-            continue
-        pts = {k: np.full(values.size, v) for k, v in base.items()}
-        pts[col] = values
-        logs = logs_of(pts)
-        lv = (
-            law.surrogate.log_n_max(logs)
-            if law.surrogate is not None
-            else law.n_max.log_value(logs)
-        )
-        lx = np.log1p(values) if col == "W" else np.log(values)
-        weights = np.array([int((ok & np.isclose(x[col], v)).sum()) for v in values], dtype=float)
-        A = np.column_stack([np.ones(values.size), lx]) * np.sqrt(weights)[:, None]
-        coef = np.linalg.lstsq(A, np.asarray(lv) * np.sqrt(weights), rcond=None)[0]
-        out[name] = float(coef[1])
-    return out
-
-
 def oat_figures(
     law: FittedLaw,
     records: Sequence[dict],
@@ -331,6 +258,7 @@ def oat_figures(
                 "sweep_inside": None if ci is None or s_k is None else bool(ci[0] <= s_k <= ci[1]),
             }
         out["local_exponents"] = rows
+        out["local_differences"] = sweep_differences(law, oat_records, seed=seed)
     return out
 
 
@@ -454,6 +382,12 @@ def targets_met(report: dict[str, Any]) -> dict[str, Any]:
             for key, label in (("inside", "local"), ("sweep_inside", "along_sweep")):
                 inside = [r[key] for r in oat["local_exponents"].values() if r[key] is not None]
                 out[f"exponents_{label}_inside_oat_ci"] = {
+                    "value": f"{sum(inside)} of {len(inside)}",
+                    "met": all(inside),
+                }
+            if "local_differences" in oat:
+                inside = [r["inside"] for r in oat["local_differences"].values()]
+                out["local_differences_inside_sweeps_ci"] = {
                     "value": f"{sum(inside)} of {len(inside)}",
                     "met": all(inside),
                 }

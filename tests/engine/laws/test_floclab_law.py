@@ -19,7 +19,7 @@ import pytest
 from floclab.engine import laws
 from floclab.engine.campaign.design import read_records_csv
 from floclab.engine.io import shipped
-from floclab.engine.laws import equilibrium, surrogate, validation
+from floclab.engine.laws import equilibrium, surrogate, sweeps, validation
 from floclab.engine.laws.floclab_form import (
     fit_floclab_law,
     form_columns,
@@ -129,20 +129,29 @@ def test_tobit_fit_recovers_exponents_through_the_box_bounds():
     assert np.max(np.abs(ols - truth)) > 3 * np.max(np.abs(beta - truth))
 
 
-def test_numpy_gaussian_process_matches_scikit_learn():
+@pytest.mark.parametrize("kind, known", [("rbf", False), ("matern32", False), ("matern32", True)])
+def test_numpy_gaussian_process_matches_scikit_learn(kind, known):
     from sklearn.gaussian_process import GaussianProcessRegressor
-    from sklearn.gaussian_process.kernels import RBF, WhiteKernel
+    from sklearn.gaussian_process.kernels import RBF, Matern, WhiteKernel
     from sklearn.gaussian_process.kernels import ConstantKernel as Const
 
     rng = np.random.default_rng(0)
     F = rng.uniform(-2, 2, (60, 3))
     y = np.sin(F[:, 0]) + 0.3 * F[:, 1] ** 2 + 0.05 * rng.standard_normal(60)
-    gp = surrogate.fit_gp(F, y)
+    point_var = rng.uniform(0.001, 0.01, 60) if known else None
+    gp = surrogate.fit_gp(F, y, kernel=kind, point_var=point_var)
+    assert gp.kernel == kind
     Z = (F - F.mean(0)) / F.std(0)
-    kernel = Const(gp.amplitude, "fixed") * RBF(gp.length_scales, "fixed") + WhiteKernel(
-        gp.noise, "fixed"
+    shape = (
+        RBF(gp.length_scales, "fixed")
+        if kind == "rbf"
+        else Matern(gp.length_scales, "fixed", nu=1.5)
     )
-    ref = GaussianProcessRegressor(kernel, normalize_y=True, optimizer=None).fit(Z, y)
+    kernel = Const(gp.amplitude, "fixed") * shape + WhiteKernel(gp.noise, "fixed")
+    alpha = 1e-10 if point_var is None else np.asarray(gp.point_noise) + 1e-10
+    if known:  # the known variances are the targets' (y units), stored in f units
+        np.testing.assert_allclose(np.asarray(gp.point_noise) * gp.y_std**2, point_var)
+    ref = GaussianProcessRegressor(kernel, alpha=alpha, normalize_y=True, optimizer=None).fit(Z, y)
     Q = rng.uniform(-2.5, 2.5, (25, 3))
     mean, var = gp.predict(Q)
     ref_mean, ref_sd = ref.predict((Q - F.mean(0)) / F.std(0), return_std=True)
@@ -322,7 +331,7 @@ def test_law_along_the_sweeps_matches_the_one_at_a_time_exponents(law, oat):
     from floclab.engine.campaign.design import oat_exponents
 
     ex = oat_exponents(oat, n_boot=500, seed=0)["N_max"]  # as engine.laws.validation
-    along = validation.sweep_exponents(law, oat)
+    along = sweeps.sweep_exponents(law, oat)
     outside = {k for k in laws.INPUTS if not ex[k]["ci"][0] <= along[k] <= ex[k]["ci"][1]}
     assert outside == {"D"}
     assert along["D"] == pytest.approx(ex["D"]["value"], abs=0.3)
