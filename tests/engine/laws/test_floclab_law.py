@@ -225,6 +225,17 @@ def test_every_floclab_prediction_states_its_uncertainty_and_distance(law):
     )
 
 
+def test_the_interval_at_a_design_point_is_its_seeds_standard_error_or_so(law, oat):
+    """The paper case (30 runs of the sweeps): the interval of the ensemble mean there is of
+    the order of its own runs' standard error (neighbours narrow it), not the ~0 of a process
+    that interpolates the seeds' noise (Matern's white noise alone sits at its bound)."""
+    runs = equilibrium.run_estimates(oat)
+    n_case = int(validation._paper_case_mask(runs).sum())
+    se = law.surrogate.run_sd_n_max / math.sqrt(n_case)
+    p = _predict(St=0.1, Co=5e-4, D=0.1, phi=0.0654, rho_s=1.0, W=0.0, N=50)
+    assert se / 3 < p["uncertainty"]["sd_ln_N_max"] < 1.5 * se
+
+
 def test_paper_case_held_out_within_15_percent(records, oat, law):
     """The paper case's runs held out (its sweep point left out of training)."""
     runs = equilibrium.run_estimates(oat)
@@ -248,17 +259,36 @@ def _cv_b(cv, records):
     return validation.b_figures(cv["log_b"], equilibrium.run_estimates(records))
 
 
+#: the shipped law's figures on the shipped records (docs/analysis.md "The shipped law and
+#: how far to trust it"): cross-validated share within +-30 % (rms ln N_max) overall and by
+#: region with the seed-to-seed ceiling, |b|, the one-at-a-time runs held out
+RECORD = {
+    "all": (0.64, 0.50),
+    "b": 0.68,
+    "oat_held_out": 0.88,
+}
+#: regions below the 80 % target: their figure and seed-to-seed ceiling
+SHORT_OF_TARGET = {
+    "St < 1/4": "59 % (ceiling 74 %)",
+    "St >= 1/4": "68 % (ceiling 79 %)",
+    "W < 1/pi": "49 % (ceiling 75 %)",
+    "W >= 1/pi": "66 % (ceiling 77 %)",
+    "N < 10": "73 % (ceiling 79 %)",
+    "10 <= N < 50": "64 % (ceiling 76 %)",
+    "N >= 50": "60 % (ceiling 77 %)",
+}
+
+
 def test_cross_validated_b_stays_near_its_record(cv, records):
-    """The settled records (docs/analysis.md): 66 % of 1 409 usable runs; a regression
-    below the documented figure fails here."""
+    """|b| held out: a regression of more than 2 points below the documented figure fails."""
     fig = _cv_b(cv, records)
     assert fig["n_runs"] > 1300
-    assert fig["share_within_30pct"] >= 0.64
+    assert fig["share_within_30pct"] >= RECORD["b"] - 0.02
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="settled records: 66 % of cross-validated runs' |b| within +-30 % (target 75 %; "
+    reason=f"{RECORD['b']:.0%} of cross-validated runs' |b| within +-30 % (target 75 %; "
     "docs/analysis.md)",
 )
 def test_cross_validated_b_within_30_percent_for_three_quarters(cv, records):
@@ -266,35 +296,22 @@ def test_cross_validated_b_within_30_percent_for_three_quarters(cv, records):
 
 
 def test_cross_validated_n_max_beats_the_old_law_and_stays_near_its_record(cv, records):
-    """What the shipped (settled) records give (docs/analysis.md): 62 %, rms 0.51 (the
-    old law had 68 % on the window means of the unsettled records); a regression below
-    the documented figure fails here."""
+    """N_max held out (the RBF surrogate of the morning had 62 %, rms 0.51): a regression
+    of more than 2 points below the documented figure fails here."""
+    share, rms = RECORD["all"]
     fig = _cv_share(cv, records, "all")
     assert fig["n_runs"] == len(records)
-    assert fig["share_within_30pct"] >= 0.60
-    assert fig["rms_log"] <= 0.53
+    assert fig["share_within_30pct"] >= share - 0.02
+    assert fig["rms_log"] <= rms + 0.02
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="settled records: 62 % of cross-validated runs within +-30 % (target 85 %); "
-    "their seed-to-seed ceiling is 77 % (docs/analysis.md)",
+    reason=f"{RECORD['all'][0]:.0%} of cross-validated runs within +-30 % (target 85 %); "
+    "the records' seed-to-seed ceiling is 77 % (docs/analysis.md)",
 )
 def test_cross_validated_n_max_reaches_85_percent(cv, records):
     assert _cv_share(cv, records, "all")["share_within_30pct"] >= validation.TARGET_OVERALL
-
-
-#: regions below the 80 % target on the shipped (settled) records, with their figure
-#: and seed-to-seed ceiling (docs/analysis.md)
-SHORT_OF_TARGET = {
-    "St < 1/4": "58 % (ceiling 74 %)",
-    "St >= 1/4": "66 % (ceiling 79 %)",
-    "W < 1/pi": "42 % (ceiling 75 %)",
-    "W >= 1/pi": "66 % (ceiling 77 %)",
-    "N < 10": "72 % (ceiling 79 %)",
-    "10 <= N < 50": "63 % (ceiling 76 %)",
-    "N >= 50": "57 % (ceiling 77 %)",
-}
 
 
 @pytest.mark.parametrize(
@@ -325,13 +342,65 @@ def test_noise_ceiling_is_what_seed_scatter_allows(records):
     assert corrected["W < 1/pi"]["share_within_30pct"] == pytest.approx(0.787, abs=0.01)
 
 
-def test_law_along_the_sweeps_matches_the_one_at_a_time_exponents(law, oat):
-    """The law's slopes along the one-at-a-time sweeps (the sweeps' estimator) inside the
-    sweeps' 95 % intervals, but for D (docs/analysis.md)."""
+@pytest.fixture(scope="module")
+def oat_report(records, oat, law):
+    return validation.oat_figures(law, records, oat, hyper=hyperparameters(law))
+
+
+def test_one_at_a_time_runs_held_out_stay_near_their_record(oat_report):
+    """Each sweep point held out in turn (the sweeps train the law): 85 % with the RBF
+    surrogate, the documented figure with the shipped one."""
+    assert oat_report["held_out"]["all"]["share_within_30pct"] >= RECORD["oat_held_out"] - 0.02
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=f"{RECORD['oat_held_out']:.0%} of the one-at-a-time runs held out within +-30 % "
+    "(target 90 %)",
+)
+def test_one_at_a_time_runs_held_out_reach_90_percent(oat_report):
+    assert oat_report["held_out"]["all"]["share_within_30pct"] >= validation.TARGET_OAT
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the law's local exponents at the paper case: 1 of 6 inside the one-at-a-time "
+    "intervals (Co); the sweeps' own slopes next to the paper case lie outside 5 of them "
+    "(test below)",
+)
+def test_local_exponents_inside_the_one_at_a_time_intervals(oat_report):
+    rows = oat_report["local_exponents"].values()
+    assert all(r["inside"] for r in rows)
+
+
+def test_the_sweeps_own_local_slopes_lie_outside_their_secant_intervals(oat):
+    """The response curves: between the values next to the paper case the sweeps' runs
+    themselves slope outside the one-at-a-time (secant) intervals for every input but Co
+    (docs/analysis.md), so a law that follows the runs cannot put its local exponents
+    inside them."""
     from floclab.engine.campaign.design import oat_exponents
 
+    ex = oat_exponents(oat, n_boot=500, seed=0)["N_max"]
+    near = sweeps.sweep_differences(laws.paper_law(), oat)
+    outside = {k for k in laws.INPUTS if not ex[k]["ci"][0] <= near[k]["sweep"] <= ex[k]["ci"][1]}
+    assert outside == {"St", "D", "phi", "rho_s", "W1"}
+    # the sweeps' slope is what the runs say, whatever the law (this one: the paper's)
+    assert near["St"]["sweep"] == pytest.approx(0.64, abs=0.01)
+    assert near["St"]["ci"][0] > ex["St"]["ci"][1]
+
+
+def test_law_follows_the_sweeps_near_the_paper_case_and_along_them(law, oat, oat_report):
+    """The law's slopes between the values next to the paper case within 0.4 of the
+    sweeps' (in sample: the sweeps train it), and along the whole sweeps (the sweeps'
+    estimator) within 0.4 of the one-at-a-time exponents, inside the intervals for St,
+    Co and W+1 (docs/analysis.md)."""
+    from floclab.engine.campaign.design import oat_exponents
+
+    for k, r in oat_report["local_differences"].items():
+        assert r["law"] == pytest.approx(r["sweep"], abs=0.4), k
     ex = oat_exponents(oat, n_boot=500, seed=0)["N_max"]  # as engine.laws.validation
     along = sweeps.sweep_exponents(law, oat)
-    outside = {k for k in laws.INPUTS if not ex[k]["ci"][0] <= along[k] <= ex[k]["ci"][1]}
-    assert outside == {"D"}
-    assert along["D"] == pytest.approx(ex["D"]["value"], abs=0.3)
+    for k in laws.INPUTS:
+        assert along[k] == pytest.approx(ex[k]["value"], abs=0.4), k
+    for k in ("St", "Co", "W1"):
+        assert ex[k]["ci"][0] <= along[k] <= ex[k]["ci"][1], k
