@@ -150,7 +150,7 @@ def main() -> None:
     ap.add_argument("variants", nargs="*")
     ap.add_argument("--window", action="store_true")
     ap.add_argument("--all-points", action="store_true")
-    a = ap.parse_args()
+    a = ap.parse_intermixed_args()
     print("within +-30 %:", " | ".join(REGIONS), "(window means)" if a.window else "(estimates)")
     if a.what == "cv":
         for name in a.variants or list(VARIANTS):

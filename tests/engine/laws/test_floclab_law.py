@@ -263,19 +263,19 @@ def _cv_b(cv, records):
 #: how far to trust it"): cross-validated share within +-30 % (rms ln N_max) overall and by
 #: region with the seed-to-seed ceiling, |b|, the one-at-a-time runs held out
 RECORD = {
-    "all": (0.64, 0.50),
+    "all": (0.66, 0.38),
     "b": 0.68,
     "oat_held_out": 0.88,
 }
 #: regions below the 80 % target: their figure and seed-to-seed ceiling
 SHORT_OF_TARGET = {
-    "St < 1/4": "59 % (ceiling 74 %)",
-    "St >= 1/4": "68 % (ceiling 79 %)",
-    "W < 1/pi": "49 % (ceiling 75 %)",
-    "W >= 1/pi": "66 % (ceiling 77 %)",
-    "N < 10": "73 % (ceiling 79 %)",
-    "10 <= N < 50": "64 % (ceiling 76 %)",
-    "N >= 50": "60 % (ceiling 77 %)",
+    "St < 1/4": "65 % (ceiling 81 %)",
+    "St >= 1/4": "66 % (ceiling 83 %)",
+    "W < 1/pi": "51 % (ceiling 79 %)",
+    "W >= 1/pi": "69 % (ceiling 83 %)",
+    "N < 10": "74 % (ceiling 82 %)",
+    "10 <= N < 50": "70 % (ceiling 82 %)",
+    "N >= 50": "56 % (ceiling 82 %)",
 }
 
 
@@ -296,8 +296,9 @@ def test_cross_validated_b_within_30_percent_for_three_quarters(cv, records):
 
 
 def test_cross_validated_n_max_beats_the_old_law_and_stays_near_its_record(cv, records):
-    """N_max held out (the RBF surrogate of the morning had 62 %, rms 0.51): a regression
-    of more than 2 points below the documented figure fails here."""
+    """N_max held out (the squared-exponential surrogate of main 8a02833 had 62 %, rms 0.51,
+    on the records before n_f_eq): a regression of more than 2 points below the documented
+    figure fails here."""
     share, rms = RECORD["all"]
     fig = _cv_share(cv, records, "all")
     assert fig["n_runs"] == len(records)
@@ -308,7 +309,7 @@ def test_cross_validated_n_max_beats_the_old_law_and_stays_near_its_record(cv, r
 @pytest.mark.xfail(
     strict=True,
     reason=f"{RECORD['all'][0]:.0%} of cross-validated runs within +-30 % (target 85 %); "
-    "the records' seed-to-seed ceiling is 77 % (docs/analysis.md)",
+    "the records' seed-to-seed ceiling is 82 % (docs/analysis.md)",
 )
 def test_cross_validated_n_max_reaches_85_percent(cv, records):
     assert _cv_share(cv, records, "all")["share_within_30pct"] >= validation.TARGET_OVERALL
