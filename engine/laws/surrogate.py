@@ -32,7 +32,7 @@ from collections.abc import Sequence
 from typing import Any, Literal
 
 import numpy as np
-from floclab.engine.laws.power_law import PowerLaw
+from floclab.engine.laws.power_law import INPUTS, PowerLaw
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr
 from scipy import linalg
 
@@ -67,11 +67,9 @@ _FEATURE_OF = {
 
 def log_matrix(logs: dict[str, np.ndarray]) -> np.ndarray:
     """(n, 6) ln-inputs (engine.laws.INPUTS order, inputs broadcast and flattened)."""
-    from floclab.engine.laws.power_law import INPUTS
-
     cols = [np.asarray(logs[k], dtype=float) for k in INPUTS]
     if any(c.shape != cols[0].shape for c in cols):
-        cols = np.broadcast_arrays(*cols)
+        cols = list(np.broadcast_arrays(*cols))
     X = np.empty((cols[0].size, len(cols)))
     for j, c in enumerate(cols):
         X[:, j] = c.ravel()
