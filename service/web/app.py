@@ -39,7 +39,7 @@ from floclab.service.web.api import (
     sweeps,
 )
 from floclab.service.web.api.body_limit import BodySizeLimit
-from floclab.service.web.api.deps import store_threads
+from floclab.service.web.api.deps import inline_thread, store_threads
 from floclab.service.web.api.lean_execution import LeanExecution
 from floclab.service.web.api.lean_status import LeanStatus
 from floclab.service.web.api.methods import HeadAndOptions
@@ -65,6 +65,7 @@ async def lifespan(app: FastAPI):
     app.state.store, app.state.executor, app.state.watcher = store, executor, watcher
     app.state.guard = executor.guard  # the data folder's presence and room
     app.state.read_threads, app.state.write_thread = store_threads()
+    app.state.inline_thread = inline_thread()
     app.state.submissions = SubmissionBatcher(app.state.write_thread, executor)
     app.state.reconciler = host.reconciler if host is not None else None
     try:
@@ -73,6 +74,7 @@ async def lifespan(app: FastAPI):
         watcher.close()
         app.state.read_threads.shutdown(wait=True)
         app.state.write_thread.shutdown(wait=True)
+        app.state.inline_thread.shutdown(wait=True)
         if host is not None:
             host.stop()
         else:
@@ -173,6 +175,7 @@ def create_app(
     app.state.reconciler = None
     app.state.guard = None
     app.state.read_threads = app.state.write_thread = app.state.submissions = None
+    app.state.inline_thread = None
 
     problems.install(app)
     # innermost first: the token is checked after the body limit and before any route

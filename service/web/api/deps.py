@@ -52,6 +52,21 @@ def store_threads() -> tuple[ThreadPoolExecutor, ThreadPoolExecutor]:
     return reads, ThreadPoolExecutor(1, thread_name_prefix="floclab-write")
 
 
+def inline_thread() -> ThreadPoolExecutor:
+    """The thread of the synchronous executions that read the store (predict with a
+    stored law or calibration; one per app): they run one at a time. Their work is
+    CPU (a law's evaluation, numpy's BLAS threads on the cores); run side by side in
+    AnyIO's pool they contended for the cores and each took more CPU than alone
+    (docs/service-internals.md, "Performance"), and a queue here keeps the event
+    loop and the store's threads free meanwhile."""
+    return ThreadPoolExecutor(1, thread_name_prefix="floclab-inline")
+
+
+async def in_inline_thread(request: Request, fn: Callable[..., T], *args: Any) -> T:
+    """``fn(*args)`` on the app's inline thread (:func:`inline_thread`), awaited."""
+    return await _in_thread(request.app.state.inline_thread, fn, *args)
+
+
 async def _in_thread(pool: ThreadPoolExecutor, fn: Callable[..., T], *args, **kwargs) -> T:
     """``fn(*args, **kwargs)`` on ``pool``, awaited.
 

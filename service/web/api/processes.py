@@ -55,7 +55,7 @@ from floclab.service.processes import PROCESSES, InputError, LimitError, Process
 from floclab.service.store.records import JobRecord, Submission
 from floclab.service.web import html, problems
 from floclab.service.web.api import body
-from floclab.service.web.api.deps import ProcessDep, ProcessIdPath, find_process
+from floclab.service.web.api.deps import ProcessDep, ProcessIdPath, find_process, in_inline_thread
 from floclab.service.web.api.jobs import json_bytes, require_successful, status_document
 from floclab.service.web.api.links import job_href, process_links
 from floclab.service.web.api.models import (
@@ -406,8 +406,9 @@ async def execute(request: Request, process_id: ProcessIdPath):
         if not process.needs_store(execution.inputs):
             outputs = run_inline(process, execution.inputs, settings, None)
         else:
-            outputs = await run_in_threadpool(
-                run_inline, process, execution.inputs, settings, store
+            # one at a time on the app's inline thread (deps.inline_thread)
+            outputs = await in_inline_thread(
+                request, run_inline, process, execution.inputs, settings, store
             )
         return inline_results(process, outputs, execution.outputs, prefer)
     sync = wants_sync(prefer) and not wants_async(prefer)  # both asked: async wins
