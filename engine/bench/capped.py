@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from floclab.engine.analysis.observables import fit_nf, tail_mean
 from floclab.engine.bench.levers import point_of, read_run
 from scipy import optimize
 
@@ -100,8 +101,6 @@ def _aitken(t: np.ndarray, y: np.ndarray, n: int) -> float:
 
 
 def _free(t: np.ndarray, y: np.ndarray, n: int) -> float:
-    from floclab.engine.analysis.observables import fit_nf
-
     asymptote = fit_nf(t, y, n).n_f_asymptote
     if asymptote is None:
         raise ValueError("the free fit gave no asymptote")
@@ -111,7 +110,8 @@ def _free(t: np.ndarray, y: np.ndarray, n: int) -> float:
 #: name -> estimate of N_f's equilibrium from a run's N_f(t) (t, n_f, N)
 CANDIDATES: dict[str, Callable[[np.ndarray, np.ndarray, int], float]] = {
     "window": lambda t, y, n: float(y[_after(t, 0.25)].mean()),
-    "last_quarter": lambda t, y, n: float(y[_after(t, 0.75)].mean()),
+    # the shipped rule itself, so the bench measures what the records carry
+    "last_quarter": lambda t, y, n: tail_mean(t, y),
     "last_half": lambda t, y, n: float(y[_after(t, 0.5)].mean()),
     "last_value": lambda t, y, n: float(y[-1]),
     "free": _free,
